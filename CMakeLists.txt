@@ -1,0 +1,57 @@
+cmake_minimum_required(VERSION 3.25)
+project(sepadj VERSION 0.1.0 LANGUAGES CXX)
+
+# Layers, bottom to top (each may depend only on those above it in this list):
+#   core     pure computation: Eigen, OpenCV, nlohmann-json, spdlog
+#   drivers  FrameSource backends: core + camera SDKs
+#   daemon   sepadjd and the sepadj CLI: everything
+# tests/ and bench/ may depend on everything; Ceres only in bench/ and tests
+# that compare against it.
+
+set(CMAKE_CXX_STANDARD 20)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+set(CMAKE_CXX_EXTENSIONS OFF)
+set(CMAKE_EXPORT_COMPILE_COMMANDS ON)
+if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
+  set(CMAKE_BUILD_TYPE Release CACHE STRING "" FORCE)
+endif()
+
+option(SEPADJ_NATIVE "Compile for the build machine's CPU (-march=native)" OFF)
+option(SEPADJ_SANITIZE "Build with AddressSanitizer and UBSan" OFF)
+option(SEPADJ_BUILD_TESTS "Build the tests" ON)
+option(SEPADJ_BUILD_BENCH "Build the benchmarks" ON)
+
+# The portable build targets x86-64-v3 (AVX2 + FMA), the floor of current
+# industrial PCs; SEPADJ_NATIVE adds whatever the build machine has.
+if(SEPADJ_NATIVE)
+  add_compile_options(-march=native)
+elseif(CMAKE_SYSTEM_PROCESSOR MATCHES "x86_64|AMD64")
+  add_compile_options(-march=x86-64-v3)
+endif()
+add_compile_options(-Wall -Wextra -Wno-unused-parameter)
+if(SEPADJ_SANITIZE)
+  add_compile_options(-fsanitize=address,undefined -fno-omit-frame-pointer
+                      -fno-sanitize-recover=undefined)
+  add_link_options(-fsanitize=address,undefined)
+endif()
+
+find_package(Eigen3 3.4 REQUIRED NO_MODULE)
+find_package(nlohmann_json 3.10 REQUIRED)
+find_package(spdlog REQUIRED)
+find_package(OpenCV 4.6 REQUIRED COMPONENTS core imgproc calib3d)
+find_package(CLI11 REQUIRED)
+find_package(Threads REQUIRED)
+
+add_subdirectory(core)
+add_subdirectory(daemon)
+
+if(SEPADJ_BUILD_TESTS)
+  enable_testing()
+  find_package(GTest REQUIRED)
+  add_subdirectory(tests)
+endif()
+if(SEPADJ_BUILD_BENCH)
+  find_package(benchmark REQUIRED)
+  find_package(Ceres 2.1 QUIET)
+  add_subdirectory(bench)
+endif()

@@ -1,0 +1,70 @@
+// Entry point of the adjustments: options shared by all methods, and
+// Adjust(), which dispatches on the method.
+//
+//   separate     Wang & Clarke's alternation of 3x3 intersection and 6x6
+//                (up to 16x16) resection, see separate_adjustment.h
+//   accelerated  the same sweep with a global similarity correction and
+//                Anderson acceleration: same fixed point, fewer sweeps
+//   bundle       simultaneous Gauss-Newton / Levenberg-Marquardt on the
+//                reduced camera system (reference), see bundle_adjustment.h
+//
+// All methods minimise the same phi (summary.h) over the same unknowns and
+// report the same figures. The network is the starting value and receives
+// the solution.
+#pragma once
+
+#include "core/adjust/summary.h"
+#include "core/common/result.h"
+#include "core/network/network.h"
+
+namespace sepadj {
+
+struct AdjustmentOptions {
+  Method method = Method::kAccelerated;
+  int max_iterations = 200;      // sweeps (separate) or Gauss-Newton steps
+  double time_budget_us = 0;     // 0: none
+  // Converged when the relative decrease of phi in one iteration,
+  // (phi_prev - phi) / phi_prev, falls below this (and phi did not rise).
+  double phi_tolerance = 1e-10;
+  bool compute_covariance = true;
+  // Observations whose normalised residual |r_i| / (sigma_i sqrt(q_i))
+  // (approximated by |r_i| / (sigma0 sigma_i)) exceeds this are flagged.
+  double outlier_threshold = 4.0;
+  bool drop_outliers = false;    // drop flagged observations and re-solve
+  int max_outlier_rounds = 3;
+  // Accelerated method.
+  int anderson_depth = 5;
+  bool similarity_correction = true;
+  // A point or camera whose normal block has a reciprocal condition number
+  // below this is flagged and not updated.
+  double min_reciprocal_condition = 1e-12;
+
+  Status Validate() const;
+};
+
+// Solves `network` in place. Errors: invalid options, or a network whose
+// structure the method cannot handle (the caller validates the file first).
+Result<Solution> Adjust(Network* network, const AdjustmentOptions& options);
+
+// --- Figures shared by all methods (see summary.h) -----------------------
+
+// True when no camera is fixed and no point is a control point.
+bool IsFreeNetwork(const Network& network);
+
+// Number of adjusted parameters: adjusted point coordinates, 6 per adjusted
+// pose, adjusted intrinsics (once per intrinsics group).
+int ParameterCount(const Network& network);
+
+// Scalar observations: 2 per used image observation, 1 per weighted control
+// coordinate. `used` may be empty (all used).
+int ScalarObservationCount(const Network& network, const std::vector<ObservationSolution>& used);
+
+// redundancy = scalar observations - parameters (+7 for a free network).
+int Redundancy(const Network& network, const std::vector<ObservationSolution>& used);
+
+// phi of the current estimates; fills residual_px of `observations` (sized
+// to the network) when given. Observations marked unused are skipped; a
+// point behind its camera makes phi infinite.
+double ComputePhi(const Network& network, std::vector<ObservationSolution>* observations);
+
+}  // namespace sepadj
