@@ -1,0 +1,169 @@
+// The separate adjustment (Wang & Clarke, Optical Metrology Centre, City
+// University London) and its accelerated variant.
+//
+// The unknowns of a network split into blocks that the normal equations of
+// the bundle adjustment couple only through the observations:
+//
+//            points (3 each)        cameras (6 + k each)   groups (k)
+//          +--------------------+----------------------+----------+
+//          | U_1                |                      |          |   dX_1
+//          |     U_2            |        W             |    Y     |   dX_2
+//          |         ...        |                      |          |   ...
+//          +--------------------+----------------------+----------+
+//          |                    | V_1                  |          |   dP_1
+//   N  =   |       W^T          |     V_2              |    Z     |   ...
+//          |                    |         ...          |          |
+//          +--------------------+----------------------+----------+
+//          |       Y^T          |       Z^T            |   G_g    |   dK_g
+//          +--------------------+----------------------+----------+
+//
+// U_i = sum_j A_ij^T W_ij A_ij (3x3, over the cameras j that see point i,
+// A_ij = d r_ij / d X_i), V_j = sum_i B_ij^T W_ij B_ij (6x6 for a pose,
+// up to 16x16 with the camera's own interior parameters, B_ij =
+// d r_ij / d (dw, dt, k)), G_g the shared interior parameters of an
+// intrinsics group. One *sweep* solves the diagonal blocks in turn, each
+// with the others held at their latest values (block Gauss-Seidel, with a
+// fresh linearisation per block):
+//
+//   1. intersection  dX_i = -U_i^-1 sum_j A_ij^T W_ij r_ij      every point
+//   2. resection     dP_j = -V_j^-1 sum_i B_ij^T W_ij r_ij      every camera
+//   3. groups        dK_g = -G_g^-1 sum_{ij in g} C_ij^T W_ij r_ij
+//
+// (the paper's eq. 4.4-4.11). Its fixed point is the minimum of phi, the
+// same as the bundle adjustment's: at the fixed point every block gradient
+// vanishes, so the whole gradient does. The cost of a sweep is linear in
+// the number of observations and the largest matrix is 16x16.
+//
+// Datum: control coordinates with sigma 0 and fixed cameras are not
+// unknowns; weighted control coordinates add (x - x_c)^2 / sigma^2 to phi
+// (and 1/sigma^2 to U_i). A free network needs no constraint: each block is
+// regular, and position, orientation and scale stay where the starting
+// values put them.
+//
+// The plain alternation converges linearly and slowly when the datum must
+// travel through the network (DESIGN.md). The accelerated method (method
+// kAccelerated) adds, per sweep:
+//   a. a global similarity correction: one 7-parameter similarity S applied
+//      to all adjustable points and cameras together. The image residuals
+//      between an adjustable camera and an adjustable point are invariant
+//      under S, so its 7x7 normal system involves only the observations that
+//      touch the datum (fixed control coordinates, fixed cameras, weighted
+//      control misclosures): a Helmert fit onto the control, linearised.
+//   b. Anderson acceleration (type II, depth m) of the map
+//      x -> similarity(sweep(x)): the next iterate is the combination of the
+//      last m+1 mapped states that minimises the linearised fixed-point
+//      residual, in the metric of the diagonal of the normal matrix. When
+//      phi rises the extrapolation is discarded for the plain mapped state
+//      and the history is cleared.
+// Both leave the fixed point unchanged: at the minimum the similarity
+// correction is zero and Anderson's residual f = G(x) - x is zero.
+//
+// Precision: the point covariance is sigma0^2 U_i^-1 and the camera's is
+// sigma0^2 V_j^-1: each block's own normal matrix, i.e. the precision with
+// every other block known (the paper's eq. 4.12-4.17). It omits the
+// correlation between blocks and so underestimates the full covariance,
+// most for points seen by few cameras and for weak datums; use the bundle
+// adjustment where the full covariance matters.
+//
+// Real-time use: construct once, Prepare() for a network structure (it
+// allocates), then Solve() as often as needed — with the previous frame's
+// solution in the network as the warm start. Solve() allocates no heap
+// memory as long as the structure fits the capacity Prepare() reserved
+// (Prepare() again when it changes; within capacity that, too, does not
+// allocate). Single-threaded; an adjuster must not be shared between
+// threads.
+#pragma once
+
+#include <Eigen/Core>
+#include <vector>
+
+#include "core/adjust/adjustment.h"
+#include "core/adjust/summary.h"
+#include "core/common/result.h"
+#include "core/network/network.h"
+
+namespace sepadj {
+
+class SeparateAdjuster {
+ public:
+  explicit SeparateAdjuster(const AdjustmentOptions& options = {});
+
+  // Options can change between solves (e.g. the budget); method must be
+  // kSeparate or kAccelerated.
+  Status SetOptions(const AdjustmentOptions& options);
+  const AdjustmentOptions& options() const { return options_; }
+
+  // Builds the observation index of `network`'s structure (which cameras see
+  // which points, groups, unknowns) and sizes all workspaces. Values
+  // (poses, coordinates, uv) may change freely between Prepare and Solve;
+  // the structure may not.
+  Status Prepare(const Network& network);
+
+  // Adjusts `network` in place from its current values. The returned
+  // solution stays valid until the next call. Outlier re-solves
+  // (options.drop_outliers) run inside.
+  const Solution& Solve(Network* network);
+
+ private:
+  struct CameraBlock;
+  struct GroupBlock;
+  struct SweepFigures {
+    double max_correction = 0;
+    bool numerical_failure = false;
+  };
+
+  // One sweep of the plain alternation; returns the largest correction.
+  SweepFigures Sweep(Network* network);
+  void IntersectPoints(Network* network, SweepFigures* figures);
+  void ResectCameras(Network* network, SweepFigures* figures);
+  void AdjustGroups(Network* network, SweepFigures* figures);
+  // The accelerated method's similarity correction; returns false when the
+  // datum is free (nothing to correct).
+  bool SimilarityCorrection(Network* network, SweepFigures* figures);
+  double Phi(const Network& network) const;
+  void RunIterations(Network* network);
+  void ComputeCovariances(const Network& network);
+  int FlagOutliers(const Network& network);
+
+  // Anderson state: packing of the unknowns into one vector.
+  void PackState(const Network& network, Eigen::VectorXd* x) const;
+  void UnpackState(const Eigen::VectorXd& x, Network* network) const;
+  void ResetAnderson(const Network& network);
+  bool AndersonExtrapolate(const Eigen::VectorXd& x, const Eigen::VectorXd& g,
+                           Eigen::VectorXd* next);
+
+  AdjustmentOptions options_;
+  Solution solution_;
+
+  // Structure (Prepare).
+  int n_cameras_ = 0;
+  int n_points_ = 0;
+  int n_observations_ = 0;
+  bool free_network_ = false;
+  std::vector<int> point_obs_begin_;   // CSR: observations of point i
+  std::vector<int> point_obs_;
+  std::vector<int> camera_obs_begin_;  // CSR: observations of camera j
+  std::vector<int> camera_obs_;
+  std::vector<Eigen::Vector2d> weight_;  // 1 / sigma^2 per observation
+  std::vector<CameraBlock> camera_blocks_;
+  std::vector<GroupBlock> groups_;
+  std::vector<int> group_cameras_;       // members of each group, CSR by GroupBlock
+  std::vector<unsigned char> point_adjusted_mask_;  // bit a: coordinate a adjusted
+  std::vector<unsigned char> point_skip_;           // flagged: left out of resection
+  bool has_datum_observations_ = false;
+
+  // Anderson workspace.
+  int state_size_ = 0;
+  int history_ = 0;  // number of stored (f, g) pairs
+  int history_head_ = 0;
+  Eigen::VectorXd x_, g_, next_, metric_;
+  Eigen::MatrixXd f_hist_, g_hist_;  // state_size x (depth + 1), ring buffer
+  Eigen::MatrixXd df_;               // state_size x depth
+  std::vector<Eigen::Matrix3d> reference_rotation_;
+};
+
+// Convenience: Prepare + Solve on a copy-free network, for offline use.
+Status SeparateAdjust(Network* network, const AdjustmentOptions& options,
+                      Solution* solution);
+
+}  // namespace sepadj
