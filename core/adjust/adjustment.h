@@ -35,6 +35,9 @@ struct AdjustmentOptions {
   // Accelerated method.
   int anderson_depth = 5;
   bool similarity_correction = true;
+  // The similarity correction holds weighted control points where they are
+  // and moves the rest of the network (true), or moves them too (false).
+  bool similarity_holds_control = true;
   // A point or camera whose normal block has a reciprocal condition number
   // below this is flagged and not updated.
   double min_reciprocal_condition = 1e-12;

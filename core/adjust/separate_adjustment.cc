@@ -129,12 +129,20 @@ Status SeparateAdjuster::Prepare(const Network& network) {
 
   point_adjusted_mask_.resize(n_points_);
   point_skip_.assign(n_points_, 0);
-  has_datum_observations_ = false;
   for (int i = 0; i < n_points_; ++i) {
     const Point& p = network.points[i];
     unsigned char mask = 0;
     for (int a = 0; a < 3; ++a) mask |= p.IsAdjusted(a) ? (1u << a) : 0u;
     point_adjusted_mask_[i] = mask;
+  }
+  // Control points anchor the similarity correction: it moves the rest of
+  // the network relative to them (the slow mode of the alternation), see
+  // SimilarityCorrection. Optionally weighted control moves with the rest.
+  similarity_mask_.resize(n_points_);
+  for (int i = 0; i < n_points_; ++i) {
+    const Point& p = network.points[i];
+    similarity_mask_[i] =
+        p.is_control && options_.similarity_holds_control ? 0 : point_adjusted_mask_[i];
   }
 
   // Camera blocks and intrinsics groups.
@@ -397,7 +405,7 @@ bool SeparateAdjuster::SimilarityCorrection(Network* network, SweepFigures* figu
   Vector7 b = Vector7::Zero();
   for (int i = 0; i < n_points_; ++i) {
     const Point& point = network->points[i];
-    const unsigned mask = point_adjusted_mask_[i];
+    const unsigned mask = similarity_mask_[i];
     const Matrix67 hx = h(point.xyz);
     Matrix67 moving = hx, fixed_part = hx;  // P_free H and P_fixed H
     for (int a = 0; a < 3; ++a) {
@@ -426,7 +434,7 @@ bool SeparateAdjuster::SimilarityCorrection(Network* network, SweepFigures* figu
       n.noalias() += j.transpose() * wj;
       b.noalias() += wj.transpose() * r;
     }
-    if (point.is_control) {
+    if (point.is_control && mask != 0) {
       for (int a = 0; a < 3; ++a) {
         if (point.control.IsFixed(a)) continue;
         const double w = 1.0 / (point.control.sigma[a] * point.control.sigma[a]);
@@ -454,7 +462,7 @@ bool SeparateAdjuster::SimilarityCorrection(Network* network, SweepFigures* figu
   sim.rotation = RotationFromVector(s.segment<3>(3));
   sim.translation = centre + s.head<3>() - sim.scale * (sim.rotation * centre);
   for (int i = 0; i < n_points_; ++i) {
-    const unsigned mask = point_adjusted_mask_[i];
+    const unsigned mask = similarity_mask_[i];
     if (mask == 0) continue;
     Point& p = network->points[i];
     const Eigen::Vector3d moved = sim * p.xyz;

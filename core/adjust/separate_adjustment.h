@@ -150,7 +150,7 @@ class SeparateAdjuster {
   std::vector<int> group_cameras_;       // members of each group, CSR by GroupBlock
   std::vector<unsigned char> point_adjusted_mask_;  // bit a: coordinate a adjusted
   std::vector<unsigned char> point_skip_;           // flagged: left out of resection
-  bool has_datum_observations_ = false;
+  std::vector<unsigned char> similarity_mask_;      // coordinates the similarity moves
 
   // Anderson workspace.
   int state_size_ = 0;
