@@ -15,22 +15,6 @@
 
 namespace sepadj {
 
-struct SeparateAdjuster::CameraBlock {
-  bool pose_adjusted = false;
-  int n_own = 0;  // own (not shared) adjusted interior parameters
-  std::array<int, kMaxIntrinsics> own{};
-  int group = -1;  // index into groups_, -1: no shared unknowns
-  int state_offset = 0;   // pose (6), then own intrinsics
-  int size() const { return (pose_adjusted ? 6 : 0) + n_own; }
-};
-
-struct SeparateAdjuster::GroupBlock {
-  int n = 0;
-  std::array<int, kMaxIntrinsics> intrinsics{};
-  int cameras_begin = 0, cameras_end = 0;  // into group_cameras_
-  int state_offset = 0;
-};
-
 namespace {
 
 using Clock = std::chrono::steady_clock;

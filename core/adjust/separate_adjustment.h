@@ -75,6 +75,7 @@
 #pragma once
 
 #include <Eigen/Core>
+#include <array>
 #include <vector>
 
 #include "core/adjust/adjustment.h"
@@ -105,8 +106,20 @@ class SeparateAdjuster {
   const Solution& Solve(Network* network);
 
  private:
-  struct CameraBlock;
-  struct GroupBlock;
+  struct CameraBlock {
+    bool pose_adjusted = false;
+    int n_own = 0;  // own (not shared) adjusted interior parameters
+    std::array<int, kMaxIntrinsics> own{};
+    int group = -1;        // index into groups_, -1: no shared unknowns
+    int state_offset = 0;  // Anderson state: pose (6), then own intrinsics
+    int size() const { return (pose_adjusted ? 6 : 0) + n_own; }
+  };
+  struct GroupBlock {
+    int n = 0;
+    std::array<int, kMaxIntrinsics> intrinsics{};
+    int cameras_begin = 0, cameras_end = 0;  // into group_cameras_
+    int state_offset = 0;
+  };
   struct SweepFigures {
     double max_correction = 0;
     bool numerical_failure = false;
