@@ -1,5 +1,6 @@
 #include "core/geometry/helmert.h"
 
+#include <Eigen/LU>
 #include <Eigen/SVD>
 #include <cmath>
 #include <string>

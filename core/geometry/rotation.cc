@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <Eigen/Geometry>
+#include <Eigen/LU>
 #include <Eigen/SVD>
 #include <cmath>
 
