@@ -5,6 +5,9 @@
 #include <set>
 #include <string>
 
+#include "core/adjust/bundle_adjustment.h"
+#include "core/adjust/separate_adjustment.h"
+
 namespace sepadj {
 
 Status AdjustmentOptions::Validate() const {
@@ -87,6 +90,16 @@ double ComputePhi(const Network& network, std::vector<ObservationSolution>* obse
     }
   }
   return phi;
+}
+
+Result<Solution> Adjust(Network* network, const AdjustmentOptions& options) {
+  if (Status s = options.Validate(); !s.ok()) return Error{s.message()};
+  Solution solution;
+  Status status = options.method == Method::kBundle
+                      ? BundleAdjust(network, options, &solution)
+                      : SeparateAdjust(network, options, &solution);
+  if (!status.ok()) return Error{status.message()};
+  return solution;
 }
 
 }  // namespace sepadj

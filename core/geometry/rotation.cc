@@ -59,6 +59,13 @@ Eigen::Vector3d OmegaPhiKappaFromM(const Eigen::Matrix3d& m) {
   //        [-cp sk,  cw ck - sw sp sk,  sw ck + cw sp sk],
   //        [ sp,    -sw cp,             cw cp          ]]
   const double phi = std::asin(std::clamp(m(2, 0), -1.0, 1.0));
+  if (std::hypot(m(0, 0), m(1, 0)) < 1e-12) {
+    // Gimbal lock (phi = +-90 deg): only omega + kappa (phi > 0) or
+    // kappa - omega (phi < 0) is defined; take kappa = 0. Then
+    // m01 = sin(+-omega ...) and m11 = cos(...) from the expansion above.
+    const double omega = m(2, 0) > 0 ? std::atan2(m(0, 1), m(1, 1)) : std::atan2(-m(0, 1), m(1, 1));
+    return {omega, phi, 0.0};
+  }
   const double omega = std::atan2(-m(2, 1), m(2, 2));
   const double kappa = std::atan2(-m(1, 0), m(0, 0));
   return {omega, phi, kappa};

@@ -48,6 +48,19 @@ TEST(Rotation, OmegaPhiKappaMatchesTheSpecDefinition) {
   EXPECT_NEAR((OmegaPhiKappaFromM(m) - Eigen::Vector3d(w, p, k)).norm(), 0, 1e-13);
 }
 
+TEST(Rotation, OmegaPhiKappaAtGimbalLock) {
+  for (double phi : {90 * kDeg, -90 * kDeg}) {
+    for (double omega : {0.0, 30 * kDeg, -120 * kDeg}) {
+      const Eigen::Matrix3d m = MFromOmegaPhiKappa({omega, phi, 25 * kDeg});
+      const Eigen::Vector3d opk = OmegaPhiKappaFromM(m);
+      EXPECT_NEAR((MFromOmegaPhiKappa(opk) - m).norm(), 0, 1e-12) << omega << " " << phi;
+    }
+  }
+  Eigen::Matrix3d m;  // looking along an axis, built from exact values
+  m << 0, 1, 0, 0, 0, 1, 1, 0, 0;
+  EXPECT_NEAR((MFromOmegaPhiKappa(OmegaPhiKappaFromM(m)) - m).norm(), 0, 1e-12);
+}
+
 TEST(Rotation, PoseFormsRoundTrip) {
   // R = diag(1,-1,-1) M, t = -R X0; back again.
   std::mt19937 rng(2);

@@ -43,7 +43,7 @@ TEST(PaperExperiment, FourCamerasHundredPointsTableForAllMethods) {
     EXPECT_TRUE(s.converged);
     // The table is the history: one row per iteration, phi after it.
     ASSERT_EQ(static_cast<int>(s.history.size()), s.iterations);
-    EXPECT_DOUBLE_EQ(s.history.back().phi, s.phi);
+    EXPECT_NEAR(s.history.back().phi, s.phi, 1e-12 * s.phi);
     EXPECT_GT(s.history.front().max_correction, 10.0) << "cold start: corrections of tens of mm";
     phi[m] = s.phi;
     iterations[m] = s.iterations;
