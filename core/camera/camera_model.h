@@ -166,7 +166,7 @@ inline bool PhotogrammetricResidual(const Intrinsics& k, const Eigen::Vector3d& 
   }
   if (d_k != nullptr) {
     d_k->setZero();
-    const double dkr = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2);  // d(kr/r2... ) see below
+    const double dkr = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2);
     // kr = k1 r2 + k2 r2^2 + k3 r2^3, d kr / d r2 = dkr, d r2 / dx = 2x.
     const double ddx_dx = kr + 2.0 * xx * dkr + 6.0 * p1 * x + 2.0 * p2 * y + b1;
     const double ddx_dy = 2.0 * xy * dkr + 2.0 * p1 * y + 2.0 * p2 * x + b2;
