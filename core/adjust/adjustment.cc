@@ -48,8 +48,7 @@ int ParameterCount(const Network& network) {
   return n;
 }
 
-int ScalarObservationCount(const Network& network,
-                           const std::vector<ObservationSolution>& used) {
+int ScalarObservationCount(const Network& network, const std::vector<ObservationSolution>& used) {
   int n = 0;
   for (size_t i = 0; i < network.observations.size(); ++i) {
     if (used.empty() || used[i].used) n += 2;
@@ -73,8 +72,8 @@ double ComputePhi(const Network& network, std::vector<ObservationSolution>* obse
     const Observation& o = network.observations[i];
     const Camera& cam = network.cameras[o.camera];
     Eigen::Vector2d r;
-    if (!ObservationResidual(cam.intrinsics, cam.cam_from_world * network.points[o.point].xyz,
-                             o.uv, &r, nullptr, nullptr)) {
+    if (!ObservationResidual(cam.intrinsics, cam.cam_from_world * network.points[o.point].xyz, o.uv,
+                             &r, nullptr, nullptr)) {
       phi = std::numeric_limits<double>::infinity();
       continue;
     }
@@ -95,9 +94,8 @@ double ComputePhi(const Network& network, std::vector<ObservationSolution>* obse
 Result<Solution> Adjust(Network* network, const AdjustmentOptions& options) {
   if (Status s = options.Validate(); !s.ok()) return Error{s.message()};
   Solution solution;
-  Status status = options.method == Method::kBundle
-                      ? BundleAdjust(network, options, &solution)
-                      : SeparateAdjust(network, options, &solution);
+  Status status = options.method == Method::kBundle ? BundleAdjust(network, options, &solution)
+                                                    : SeparateAdjust(network, options, &solution);
   if (!status.ok()) return Error{status.message()};
   return solution;
 }

@@ -21,8 +21,8 @@ namespace sepadj {
 
 struct AdjustmentOptions {
   Method method = Method::kAccelerated;
-  int max_iterations = 200;      // sweeps (separate) or Gauss-Newton steps
-  double time_budget_us = 0;     // 0: none
+  int max_iterations = 200;   // sweeps (separate) or Gauss-Newton steps
+  double time_budget_us = 0;  // 0: none
   // Converged when the relative decrease of phi in one iteration,
   // (phi_prev - phi) / phi_prev, falls below this (and phi did not rise).
   double phi_tolerance = 1e-10;
@@ -30,7 +30,7 @@ struct AdjustmentOptions {
   // Observations whose normalised residual |r_i| / (sigma_i sqrt(q_i))
   // (approximated by |r_i| / (sigma0 sigma_i)) exceeds this are flagged.
   double outlier_threshold = 4.0;
-  bool drop_outliers = false;    // drop flagged observations and re-solve
+  bool drop_outliers = false;  // drop flagged observations and re-solve
   int max_outlier_rounds = 3;
   // Accelerated method.
   int anderson_depth = 5;

@@ -18,8 +18,7 @@
 namespace sepadj {
 
 // `cov_dw_dt`: 6x6, order (dw, dt).
-void PoseSigmas(const Rigid3& cam_from_world,
-                const Eigen::Matrix<double, 6, 6>& cov_dw_dt,
+void PoseSigmas(const Rigid3& cam_from_world, const Eigen::Matrix<double, 6, 6>& cov_dw_dt,
                 Eigen::Vector3d* sigma_center, Eigen::Vector3d* sigma_omega_phi_kappa_rad);
 
 // d(omega, phi, kappa) / d dw at dw = 0.

@@ -30,10 +30,10 @@ enum class Method { kSeparate, kAccelerated, kBundle };
 std::string_view MethodName(Method method);
 
 enum class Termination {
-  kConverged,        // relative decrease of phi below the tolerance
-  kIterationBudget,  // max_iterations reached
-  kTimeBudget,       // time_budget_us reached
-  kNumericalFailure, // no usable step (singular normal equations)
+  kConverged,         // relative decrease of phi below the tolerance
+  kIterationBudget,   // max_iterations reached
+  kTimeBudget,        // time_budget_us reached
+  kNumericalFailure,  // no usable step (singular normal equations)
 };
 std::string_view TerminationName(Termination termination);
 
@@ -54,14 +54,14 @@ struct Summary {
   double sigma0 = 0;
   double time_us = 0;
   std::vector<IterationRecord> history;
-  int points_flagged = 0;   // singular / ill-conditioned, left unsolved
+  int points_flagged = 0;  // singular / ill-conditioned, left unsolved
   int cameras_flagged = 0;
   int outliers = 0;
 };
 
 struct PointSolution {
   Eigen::Matrix3d covariance = Eigen::Matrix3d::Zero();  // sigma0^2 Q
-  int rays = 0;          // observations of the point that were used
+  int rays = 0;                                          // observations of the point that were used
   bool flagged = false;  // normal matrix singular or ill-conditioned
 };
 

@@ -6,10 +6,9 @@
 namespace sepadj {
 namespace {
 
-constexpr std::string_view kOpenCvNames[] = {"fx", "fy", "cx", "cy", "k1",
-                                             "k2", "p1", "p2", "k3"};
-constexpr std::string_view kPhotogrammetricNames[] = {
-    "c_mm", "xp_mm", "yp_mm", "k1", "k2", "k3", "p1", "p2", "b1", "b2"};
+constexpr std::string_view kOpenCvNames[] = {"fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3"};
+constexpr std::string_view kPhotogrammetricNames[] = {"c_mm", "xp_mm", "yp_mm", "k1", "k2",
+                                                      "k3",   "p1",    "p2",    "b1", "b2"};
 
 }  // namespace
 
@@ -28,9 +27,7 @@ std::span<const std::string_view> IntrinsicNames(CameraModel model) {
   return kPhotogrammetricNames;
 }
 
-int IntrinsicCount(CameraModel model) {
-  return static_cast<int>(IntrinsicNames(model).size());
-}
+int IntrinsicCount(CameraModel model) { return static_cast<int>(IntrinsicNames(model).size()); }
 
 std::optional<int> IntrinsicIndex(CameraModel model, std::string_view name) {
   const auto names = IntrinsicNames(model);
@@ -47,14 +44,12 @@ bool IntrinsicMustBePositive(CameraModel model, int index) {
   return index == photogrammetric_index::kC;
 }
 
-std::optional<Eigen::Vector2d> Project(const Intrinsics& k,
-                                       const Eigen::Vector3d& point_in_cam) {
+std::optional<Eigen::Vector2d> Project(const Intrinsics& k, const Eigen::Vector3d& point_in_cam) {
   if (!(point_in_cam.z() > 0)) return std::nullopt;
   if (k.model == CameraModel::kOpenCv) {
     // The residual of the observation (0, 0) is minus the projection.
     Eigen::Vector2d r;
-    internal::OpenCvResidual(k, point_in_cam, Eigen::Vector2d::Zero(), &r, nullptr,
-                             nullptr);
+    internal::OpenCvResidual(k, point_in_cam, Eigen::Vector2d::Zero(), &r, nullptr, nullptr);
     return Eigen::Vector2d(-r);
   }
   // Photogrammetric: the correction acts on the measured coordinates, so the

@@ -61,27 +61,23 @@ enum : int { kC, kXp, kYp, kK1, kK2, kK3, kP1, kP2, kB1, kB2 };
 // Residual of the observation `uv` (pixels) of a point at `point_in_cam`.
 // Derivative outputs may be null. Returns false, leaving the outputs
 // undefined, when the point is not in front of the camera (z <= 0).
-inline bool ObservationResidual(const Intrinsics& k,
-                                const Eigen::Vector3d& point_in_cam,
-                                const Eigen::Vector2d& uv,
-                                Eigen::Vector2d* residual_px,
+inline bool ObservationResidual(const Intrinsics& k, const Eigen::Vector3d& point_in_cam,
+                                const Eigen::Vector2d& uv, Eigen::Vector2d* residual_px,
                                 Eigen::Matrix<double, 2, 3>* d_r_d_point_in_cam,
                                 IntrinsicsJacobian* d_r_d_intrinsics);
 
 // The pixel at which a point at `point_in_cam` is imaged (the inverse of the
 // photogrammetric model's correction is found by Newton iteration). Returns
 // nothing when the point is behind the camera or the iteration fails.
-std::optional<Eigen::Vector2d> Project(const Intrinsics& k,
-                                       const Eigen::Vector3d& point_in_cam);
+std::optional<Eigen::Vector2d> Project(const Intrinsics& k, const Eigen::Vector3d& point_in_cam);
 
 // ---------------------------------------------------------------------------
 // Implementation (inline: it is the inner loop of every adjustment).
 
 namespace internal {
 
-inline bool OpenCvResidual(const Intrinsics& k, const Eigen::Vector3d& p,
-                           const Eigen::Vector2d& uv, Eigen::Vector2d* r,
-                           Eigen::Matrix<double, 2, 3>* d_p,
+inline bool OpenCvResidual(const Intrinsics& k, const Eigen::Vector3d& p, const Eigen::Vector2d& uv,
+                           Eigen::Vector2d* r, Eigen::Matrix<double, 2, 3>* d_p,
                            IntrinsicsJacobian* d_k) {
   using namespace opencv_index;
   const double z = p.z();
@@ -134,8 +130,7 @@ inline bool OpenCvResidual(const Intrinsics& k, const Eigen::Vector3d& p,
 
 inline bool PhotogrammetricResidual(const Intrinsics& k, const Eigen::Vector3d& p,
                                     const Eigen::Vector2d& uv, Eigen::Vector2d* r,
-                                    Eigen::Matrix<double, 2, 3>* d_p,
-                                    IntrinsicsJacobian* d_k) {
+                                    Eigen::Matrix<double, 2, 3>* d_p, IntrinsicsJacobian* d_k) {
   using namespace photogrammetric_index;
   const double z = p.z();
   if (!(z > 0)) return false;  // Zi = -z < 0: in front of the camera
@@ -197,15 +192,13 @@ inline bool PhotogrammetricResidual(const Intrinsics& k, const Eigen::Vector3d& 
 
 }  // namespace internal
 
-inline bool ObservationResidual(const Intrinsics& k,
-                                const Eigen::Vector3d& point_in_cam,
-                                const Eigen::Vector2d& uv,
-                                Eigen::Vector2d* residual_px,
+inline bool ObservationResidual(const Intrinsics& k, const Eigen::Vector3d& point_in_cam,
+                                const Eigen::Vector2d& uv, Eigen::Vector2d* residual_px,
                                 Eigen::Matrix<double, 2, 3>* d_r_d_point_in_cam,
                                 IntrinsicsJacobian* d_r_d_intrinsics) {
   return k.model == CameraModel::kOpenCv
-             ? internal::OpenCvResidual(k, point_in_cam, uv, residual_px,
-                                        d_r_d_point_in_cam, d_r_d_intrinsics)
+             ? internal::OpenCvResidual(k, point_in_cam, uv, residual_px, d_r_d_point_in_cam,
+                                        d_r_d_intrinsics)
              : internal::PhotogrammetricResidual(k, point_in_cam, uv, residual_px,
                                                  d_r_d_point_in_cam, d_r_d_intrinsics);
 }

@@ -8,16 +8,15 @@
 namespace sepadj {
 
 Result<Similarity3> FitHelmert(std::span<const Eigen::Vector3d> a,
-                               std::span<const Eigen::Vector3d> b,
-                               std::span<const double> weights,
+                               std::span<const Eigen::Vector3d> b, std::span<const double> weights,
                                const HelmertOptions& options) {
   if (a.size() != b.size()) {
     return Error{"Helmert fit: " + std::to_string(a.size()) + " source and " +
                  std::to_string(b.size()) + " target points; they must pair up"};
   }
   if (!weights.empty() && weights.size() != a.size()) {
-    return Error{"Helmert fit: " + std::to_string(weights.size()) +
-                 " weights for " + std::to_string(a.size()) + " points"};
+    return Error{"Helmert fit: " + std::to_string(weights.size()) + " weights for " +
+                 std::to_string(a.size()) + " points"};
   }
   const auto w = [&](size_t i) { return weights.empty() ? 1.0 : weights[i]; };
   double sum_w = 0;
@@ -46,8 +45,9 @@ Result<Similarity3> FitHelmert(std::span<const Eigen::Vector3d> a,
   // Rank 2 suffices for a unique rotation (the third axis follows); rank 1
   // means the points are collinear, and the rotation about that line is free.
   if (!(sv[1] > 1e-12 * sv[0]) || !(sv[0] > 0)) {
-    return Error{"Helmert fit: the points are collinear or coincide; at least "
-                 "three non-collinear points are needed"};
+    return Error{
+        "Helmert fit: the points are collinear or coincide; at least "
+        "three non-collinear points are needed"};
   }
   Eigen::Matrix3d d = Eigen::Matrix3d::Identity();
   if ((svd.matrixU() * svd.matrixV().transpose()).determinant() < 0) d(2, 2) = -1;

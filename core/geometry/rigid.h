@@ -15,12 +15,8 @@ struct Rigid3 {
   Eigen::Matrix3d rotation = Eigen::Matrix3d::Identity();
   Eigen::Vector3d translation = Eigen::Vector3d::Zero();
 
-  Eigen::Vector3d operator*(const Eigen::Vector3d& x) const {
-    return rotation * x + translation;
-  }
-  Rigid3 Inverse() const {
-    return {rotation.transpose(), -(rotation.transpose() * translation)};
-  }
+  Eigen::Vector3d operator*(const Eigen::Vector3d& x) const { return rotation * x + translation; }
+  Rigid3 Inverse() const { return {rotation.transpose(), -(rotation.transpose() * translation)}; }
   // The projection centre of a cam_from_world pose, in world coordinates.
   Eigen::Vector3d Center() const { return -(rotation.transpose() * translation); }
 };
@@ -47,7 +43,6 @@ struct Similarity3 {
 // The pose of a camera after the world has been mapped by `new_from_old`:
 // the image of every transformed point is unchanged. The scale of the world
 // is absorbed (projection is invariant to scaling the camera-frame point).
-Rigid3 TransformCamFromWorld(const Rigid3& cam_from_old,
-                             const Similarity3& new_from_old);
+Rigid3 TransformCamFromWorld(const Rigid3& cam_from_old, const Similarity3& new_from_old);
 
 }  // namespace sepadj

@@ -1,9 +1,9 @@
 #include "core/geometry/rotation.h"
 
-#include <algorithm>
 #include <Eigen/Geometry>
 #include <Eigen/LU>
 #include <Eigen/SVD>
+#include <algorithm>
 #include <cmath>
 
 namespace sepadj {

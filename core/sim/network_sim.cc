@@ -490,7 +490,8 @@ Result<SimulatedNetwork> SimulateNetwork(const SimOptions& o) {
     obs.uv += o.image_noise_px * Eigen::Vector2d(du, dv);
   }
   const size_t n_obs = net.observations.size();
-  const auto n_gross = static_cast<size_t>(std::llround(o.gross_error_fraction * static_cast<double>(n_obs)));
+  const auto n_gross =
+      static_cast<size_t>(std::llround(o.gross_error_fraction * static_cast<double>(n_obs)));
   out.gross_error.assign(n_obs, false);
   std::vector<int> order(n_obs);
   for (size_t i = 0; i < n_obs; ++i) order[i] = static_cast<int>(i);

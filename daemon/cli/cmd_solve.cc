@@ -52,8 +52,8 @@ void PrintTable(const Network& network, const Solution& solution, const std::str
                "\n%s after %d iterations (%s)\n"
                "phi %.10g  redundancy %d  sigma0 %.6f  time %.1f us\n",
                s.converged ? "converged" : "NOT converged", s.iterations,
-               std::string(TerminationName(s.termination)).c_str(), s.phi, s.redundancy,
-               s.sigma0, s.time_us);
+               std::string(TerminationName(s.termination)).c_str(), s.phi, s.redundancy, s.sigma0,
+               s.time_us);
   if (s.outliers > 0) std::fprintf(out, "%d observations flagged as outliers\n", s.outliers);
   if (s.points_flagged > 0 || s.cameras_flagged > 0) {
     std::fprintf(out, "%d points and %d cameras flagged (singular or ill-conditioned)\n",

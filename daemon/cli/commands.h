@@ -19,12 +19,10 @@ int ExitCode();
 void SetExitCode(int code);
 
 struct Registrar {
-  explicit Registrar(std::function<void(CLI::App&)> add) {
-    Commands().push_back({std::move(add)});
-  }
+  explicit Registrar(std::function<void(CLI::App&)> add) { Commands().push_back({std::move(add)}); }
 };
 
 }  // namespace sepadj::cli
 
 #define SEPADJ_REGISTER_COMMAND(fn) \
-  static const ::sepadj::cli::Registrar sepadj_registrar_##fn{fn}
+  static const ::sepadj::cli::Registrar sepadj_registrar_##fn { fn }

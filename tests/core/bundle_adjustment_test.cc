@@ -21,7 +21,6 @@
 #include "core/geometry/helmert.h"
 #include "core/geometry/rotation.h"
 
-
 namespace sepadj {
 
 // So that parameterised test names read "opencv", not bytes.

@@ -115,8 +115,8 @@ TEST(CameraModel, OpenCvAgreesWithCvProjectPoints) {
     ASSERT_TRUE(uv.has_value());
     worst = std::max(worst, (*uv - Eigen::Vector2d(image[n].x, image[n].y)).norm());
     Eigen::Vector2d res;
-    ObservationResidual(k, r * x + tvec_e, Eigen::Vector2d(image[n].x, image[n].y), &res,
-                        nullptr, nullptr);
+    ObservationResidual(k, r * x + tvec_e, Eigen::Vector2d(image[n].x, image[n].y), &res, nullptr,
+                        nullptr);
     EXPECT_LT(res.norm(), 1e-8);
   }
   EXPECT_LT(worst, 1e-8) << "px";
@@ -160,8 +160,8 @@ TEST(CameraModel, PhotogrammetricFollowsTheSpecWithoutDistortion) {
 TEST(CameraModel, PointBehindTheCameraIsRejected) {
   Eigen::Vector2d r;
   EXPECT_FALSE(ObservationResidual(OpenCvIntrinsics(), {0, 0, -5}, {0, 0}, &r, nullptr, nullptr));
-  EXPECT_FALSE(ObservationResidual(PhotogrammetricIntrinsics(), {0, 0, 0}, {0, 0}, &r, nullptr,
-                                   nullptr));
+  EXPECT_FALSE(
+      ObservationResidual(PhotogrammetricIntrinsics(), {0, 0, 0}, {0, 0}, &r, nullptr, nullptr));
   EXPECT_FALSE(Project(OpenCvIntrinsics(), {1, 2, -3}).has_value());
 }
 

@@ -46,8 +46,7 @@ TEST(Precision, Sigma0IsOneWithinItsSpreadForEveryMethod) {
     }
     const double pooled = sum_s2 / sum_r;  // chi^2(sum r) / sum r
     std::printf("%-11s pooled sigma0^2 = %.4f over %d networks (spread %.4f)\n",
-                std::string(MethodName(method)).c_str(), pooled, kNetworks,
-                std::sqrt(2.0 / sum_r));
+                std::string(MethodName(method)).c_str(), pooled, kNetworks, std::sqrt(2.0 / sum_r));
     EXPECT_NEAR(pooled, 1.0, 4.0 * std::sqrt(2.0 / sum_r));
   }
 }
@@ -78,7 +77,8 @@ TEST(Precision, BlockCovarianceIsBelowTheFullCovariance) {
     if (qf.trace() == 0) continue;  // fixed control point
     // Same sigma0 (same phi), so the Loewner order of Q carries over:
     // qf - qb must be positive semi-definite.
-    const Eigen::Vector3d ev = Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d>(qf - qb).eigenvalues();
+    const Eigen::Vector3d ev =
+        Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d>(qf - qb).eigenvalues();
     EXPECT_GE(ev.minCoeff(), -1e-9 * qf.trace()) << "point " << sim->network.points[i].id;
     const double ratio = std::sqrt(qb.trace() / qf.trace());
     min_ratio = std::min(min_ratio, ratio);

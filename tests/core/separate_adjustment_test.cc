@@ -55,8 +55,8 @@ TEST(SeparateAdjuster, WarmSolvesAllocateNothing) {
     for (int frame = 0; frame < 5; ++frame) {
       // The next "frame": the targets moved a little; same structure.
       for (size_t o = 0; o < net.observations.size(); ++o) {
-        net.observations[o].uv = sim.network.observations[o].uv +
-                                 Eigen::Vector2d(0.01 * frame, -0.02 * frame);
+        net.observations[o].uv =
+            sim.network.observations[o].uv + Eigen::Vector2d(0.01 * frame, -0.02 * frame);
       }
       const long before = g_allocations.load();
       const Solution& s = adjuster.Solve(&net);
