@@ -53,5 +53,15 @@ endif()
 if(SEPADJ_BUILD_BENCH)
   find_package(benchmark REQUIRED)
   find_package(Ceres 2.1 QUIET)
+  # Debian's CMake package points at the static libceres.a, built for the
+  # baseline x86-64: its Eigen template instances then collide with ours
+  # (-march=x86-64-v3, other alignment) at link time and the heap is
+  # corrupted. The shared library keeps its Eigen to itself.
+  find_library(SEPADJ_CERES_SHARED NAMES libceres.so)
+  if(Ceres_FOUND AND SEPADJ_CERES_SHARED)
+    foreach(config "" _RELEASE _RELWITHDEBINFO _DEBUG _MINSIZEREL)
+      set_property(TARGET Ceres::ceres PROPERTY IMPORTED_LOCATION${config} ${SEPADJ_CERES_SHARED})
+    endforeach()
+  endif()
   add_subdirectory(bench)
 endif()
