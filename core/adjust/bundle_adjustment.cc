@@ -134,15 +134,28 @@ std::string Vec3String(const Eigen::Vector3d& v) {
   return buf;
 }
 
+// Two uses: BundleAdjust (solves, writes the network) and
+// ComputeFullCovariance (reads the network only; out_ is null). Both end in
+// the same ComputeCovariance().
 class BundleSolver {
  public:
+  // Solve: `network` is the start and receives the solution.
   BundleSolver(Network* network, const AdjustmentOptions& options, Solution* solution)
-      : net_(*network), opt_(options), sol_(*solution) {}
+      : net_(*network), out_(network), opt_(options), sol_(*solution), who_("bundle adjustment") {}
+  // Covariance only: `network` is not changed.
+  BundleSolver(const Network& network, const AdjustmentOptions& options, Solution* solution)
+      : net_(network), out_(nullptr), opt_(options), sol_(*solution), who_("full covariance") {}
 
+  // Solve: structure, the datum reference at the start, a fresh solution.
   Status Prepare();
   Status Solve(Clock::time_point start);
+  // Covariance only: structure, the datum reference at the current values,
+  // the solution's used observations, flags and sigma0 as they are.
+  Status FullCovariance();
 
  private:
+  Status PrepareStructure();
+  void SetDatumReference();
   Termination RunIterations(Clock::time_point start, Status* error);
   void Linearise();
   void BuildReduced(double mu);
@@ -155,14 +168,19 @@ class BundleSolver {
   void Save();
   void Restore();
   bool ApplyStep(double* max_correction);
-  void ComputeCovariance(double sigma0);
+  // The full-network covariance at the current values (header): returns
+  // false, writing nothing, when the reduced system cannot be factored.
+  bool ComputeCovariance(double sigma0);
+  void CountFlags();
   int FlagOutliers(double sigma0);
   std::string DescribeSingularity() const;
   void UpdateFreeNetworkTerms();
 
-  Network& net_;
+  const Network& net_;
+  Network* out_;  // null: covariance only, never written
   const AdjustmentOptions& opt_;
   Solution& sol_;
+  std::string who_;  // prefix of the error messages
   int n_cameras_ = 0, n_points_ = 0, n_observations_ = 0;
   bool free_ = false;
 
@@ -175,7 +193,11 @@ class BundleSolver {
   std::vector<int> point_obs_begin_, point_obs_;
   std::vector<int> camera_obs_begin_, camera_obs_;
   SimilarityFrame frame_;
-  std::vector<Eigen::Vector3d> point0_, center0_;  // start, for the inner constraints
+  // x0 of the inner constraints: the start (solve) or the current values
+  // (covariance only).
+  std::vector<Eigen::Vector3d> point0_, center0_;
+  // Flags the caller's solution already has (covariance only): kept.
+  std::vector<unsigned char> keep_camera_flag_, keep_point_flag_;
 
   // Linearisation.
   std::vector<ObservationLinearisation> obs_;
@@ -202,7 +224,7 @@ class BundleSolver {
   std::vector<int> local_;  // scratch: the observations of one point
 };
 
-Status BundleSolver::Prepare() {
+Status BundleSolver::PrepareStructure() {
   n_cameras_ = static_cast<int>(net_.cameras.size());
   n_points_ = static_cast<int>(net_.points.size());
   n_observations_ = static_cast<int>(net_.observations.size());
@@ -213,7 +235,7 @@ Status BundleSolver::Prepare() {
   for (int k = 0; k < n_observations_; ++k) {
     const Observation& o = net_.observations[k];
     if (o.camera < 0 || o.camera >= n_cameras_ || o.point < 0 || o.point >= n_points_) {
-      return Error{"bundle adjustment: observation " + std::to_string(k) +
+      return Error{who_ + ": observation " + std::to_string(k) +
                    " refers to a camera or point out of range (validate the network first)"};
     }
     ++point_obs_begin_[o.point + 1];
@@ -253,19 +275,18 @@ Status BundleSolver::Prepare() {
     const Camera& c = net_.cameras[j];
     if (c.adjust_intrinsics.empty()) {
       if (!c.intrinsics_group.empty() && group_block.count(c.intrinsics_group) != 0) {
-        return Error{"bundle adjustment: camera " + c.id + " is in intrinsics group " +
-                     c.intrinsics_group +
+        return Error{who_ + ": camera " + c.id + " is in intrinsics group " + c.intrinsics_group +
                      " but adjusts no intrinsics; the group's members must adjust the same"};
       }
       continue;
     }
     if (c.adjust_intrinsics.size() > static_cast<size_t>(kMaxIntrinsics)) {
-      return Error{"bundle adjustment: camera " + c.id + " adjusts too many intrinsics"};
+      return Error{who_ + ": camera " + c.id + " adjusts too many intrinsics"};
     }
     for (int idx : c.adjust_intrinsics) {
       if (idx < 0 || idx >= IntrinsicCount(c.intrinsics.model)) {
-        return Error{"bundle adjustment: camera " + c.id + " adjusts intrinsic index " +
-                     std::to_string(idx) + ", which its model does not have"};
+        return Error{who_ + ": camera " + c.id + " adjusts intrinsic index " + std::to_string(idx) +
+                     ", which its model does not have"};
       }
     }
     if (!c.intrinsics_group.empty()) {
@@ -275,8 +296,8 @@ Status BundleSolver::Prepare() {
         const Camera& first = net_.cameras[b.cameras.front()];
         if (first.intrinsics.model != c.intrinsics.model ||
             first.adjust_intrinsics != c.adjust_intrinsics) {
-          return Error{"bundle adjustment: cameras " + first.id + " and " + c.id +
-                       " of intrinsics group " + c.intrinsics_group +
+          return Error{who_ + ": cameras " + first.id + " and " + c.id + " of intrinsics group " +
+                       c.intrinsics_group +
                        " differ in model or adjust_intrinsics; a group is one camera"};
         }
         b.cameras.push_back(j);
@@ -295,14 +316,6 @@ Status BundleSolver::Prepare() {
     blocks_.push_back(std::move(b));
   }
   n_reduced_ = offset;
-  // A group is one physical camera: start every member from the first one's
-  // interior values (the file contract says they are equal).
-  for (const IntrinsicsBlock& b : blocks_) {
-    const Intrinsics& first = net_.cameras[b.cameras.front()].intrinsics;
-    for (int j : b.cameras) {
-      for (int q = 0; q < b.n; ++q) net_.cameras[j].intrinsics[b.index[q]] = first[b.index[q]];
-    }
-  }
 
   mask_.resize(n_points_);
   for (int i = 0; i < n_points_; ++i) {
@@ -311,7 +324,28 @@ Status BundleSolver::Prepare() {
     mask_[i] = m;
   }
 
-  // Similarity frame: centroid and spread of the starting points and centres.
+  obs_.assign(n_observations_, ObservationLinearisation{});
+  pts_.assign(n_points_, PointLinearisation{});
+  camera_flagged_.assign(n_cameras_, 0);
+  point_flagged_.assign(n_points_, 0);
+  keep_camera_flag_.assign(n_cameras_, 0);
+  keep_point_flag_.assign(n_points_, 0);
+  reduced_active_.assign(n_reduced_, 0);
+  u_.setZero(n_reduced_, n_reduced_);
+  bc_.setZero(n_reduced_);
+  s_.setZero(n_reduced_, n_reduced_);
+  rhs_.setZero(n_reduced_);
+  dy_.setZero(n_reduced_);
+  scale_.setOnes(n_reduced_);
+  pose_g_.assign(n_cameras_, Matrix67::Zero());
+  pose_gsel_.assign(n_cameras_, Matrix67::Zero());
+  reduced_g_.setZero(n_reduced_, 7);
+  return Status::Ok();
+}
+
+void BundleSolver::SetDatumReference() {
+  // x0 of the inner constraints, and the similarity frame: centroid and
+  // spread of the points and centres at the network's current values.
   point0_.resize(n_points_);
   center0_.resize(n_cameras_);
   Eigen::Vector3d sum = Eigen::Vector3d::Zero();
@@ -338,6 +372,19 @@ Status BundleSolver::Prepare() {
     }
   }
   frame_.length = count > 0 && spread > 0 ? std::sqrt(spread / count) : 1.0;
+}
+
+Status BundleSolver::Prepare() {
+  if (Status s = PrepareStructure(); !s.ok()) return s;
+  // A group is one physical camera: start every member from the first one's
+  // interior values (the file contract says they are equal).
+  for (const IntrinsicsBlock& b : blocks_) {
+    const Intrinsics first = out_->cameras[b.cameras.front()].intrinsics;
+    for (int j : b.cameras) {
+      for (int q = 0; q < b.n; ++q) out_->cameras[j].intrinsics[b.index[q]] = first[b.index[q]];
+    }
+  }
+  SetDatumReference();  // the start
 
   // Solution, and the observations that cannot be used at all.
   sol_.points.assign(n_points_, PointSolution{});
@@ -355,21 +402,29 @@ Status BundleSolver::Prepare() {
     sol_.observations[k].used = valid;
     if (valid) sol_.observations[k].residual_px = r;
   }
+  return Status::Ok();
+}
 
-  obs_.assign(n_observations_, ObservationLinearisation{});
-  pts_.assign(n_points_, PointLinearisation{});
-  camera_flagged_.assign(n_cameras_, 0);
-  point_flagged_.assign(n_points_, 0);
-  reduced_active_.assign(n_reduced_, 0);
-  u_.setZero(n_reduced_, n_reduced_);
-  bc_.setZero(n_reduced_);
-  s_.setZero(n_reduced_, n_reduced_);
-  rhs_.setZero(n_reduced_);
-  dy_.setZero(n_reduced_);
-  scale_.setOnes(n_reduced_);
-  pose_g_.assign(n_cameras_, Matrix67::Zero());
-  pose_gsel_.assign(n_cameras_, Matrix67::Zero());
-  reduced_g_.setZero(n_reduced_, 7);
+Status BundleSolver::FullCovariance() {
+  if (sol_.observations.size() != net_.observations.size()) {
+    return Error{who_ + ": the solution has " + std::to_string(sol_.observations.size()) +
+                 " observations, the network " + std::to_string(net_.observations.size()) +
+                 " (the solution must be the network's)"};
+  }
+  const double sigma0 = sol_.summary.sigma0;
+  if (!(sigma0 >= 0) || !std::isfinite(sigma0)) {
+    return Error{who_ + ": summary.sigma0 must be finite and >= 0"};
+  }
+  if (Status s = PrepareStructure(); !s.ok()) return s;
+  SetDatumReference();  // the current values
+  if (sol_.points.size() == net_.points.size()) {
+    for (int i = 0; i < n_points_; ++i) keep_point_flag_[i] = sol_.points[i].flagged ? 1 : 0;
+  }
+  if (sol_.cameras.size() == net_.cameras.size()) {
+    for (int j = 0; j < n_cameras_; ++j) keep_camera_flag_[j] = sol_.cameras[j].flagged ? 1 : 0;
+  }
+  if (!ComputeCovariance(sigma0)) return Error{DescribeSingularity()};
+  CountFlags();
   return Status::Ok();
 }
 
@@ -380,6 +435,8 @@ void BundleSolver::Linearise() {
     l.evaluated = l.active = false;
     if (!sol_.observations[k].used) continue;
     const Observation& o = net_.observations[k];
+    // (BundleAdjust marks these unused; a caller's solution might not.)
+    if (!o.sigma_px.allFinite() || !(o.sigma_px.array() > 0).all()) continue;
     const Camera& cam = net_.cameras[o.camera];
     const Eigen::Vector3d xc = cam.cam_from_world * net_.points[o.point].xyz;
     Matrix23 dp;
@@ -411,12 +468,13 @@ void BundleSolver::Linearise() {
   }
 
   // Cameras: the block of each camera's own unknowns from its own
-  // observations (the separate adjustment's resection block).
+  // observations (the separate adjustment's resection block). A flag the
+  // caller's solution has is kept (covariance only).
   for (int j = 0; j < n_cameras_; ++j) {
-    camera_flagged_[j] = 0;
+    camera_flagged_[j] = keep_camera_flag_[j];
     const int n = (pose_offset_[j] >= 0 ? 6 : 0) +
                   (block_of_camera_[j] >= 0 ? blocks_[block_of_camera_[j]].n : 0);
-    if (n == 0) continue;
+    if (n == 0 || camera_flagged_[j]) continue;
     BlockMatrix a = BlockMatrix::Zero(n, n);
     int seen = 0;
     for (int p = camera_obs_begin_[j]; p < camera_obs_begin_[j + 1]; ++p) {
@@ -433,8 +491,8 @@ void BundleSolver::Linearise() {
   for (int i = 0; i < n_points_; ++i) {
     PointLinearisation& p = pts_[i];
     p.active = false;
-    point_flagged_[i] = 0;
-    if (mask_[i] == 0) continue;
+    point_flagged_[i] = keep_point_flag_[i];
+    if (mask_[i] == 0 || point_flagged_[i]) continue;
     Eigen::Matrix3d v = Eigen::Matrix3d::Zero();
     Eigen::Vector3d b = Eigen::Vector3d::Zero();
     for (int q = point_obs_begin_[i]; q < point_obs_begin_[i + 1]; ++q) {
@@ -471,8 +529,8 @@ void BundleSolver::Linearise() {
   }
 
   // The normal equations hold the observations of unflagged cameras and of
-  // points that are either solved or fixed (a flagged point is left out: held
-  // at its value it would act as a control point).
+  // unflagged points that are either solved or fixed (a flagged point is left
+  // out: held at its value it would act as a control point).
   std::fill(reduced_active_.begin(), reduced_active_.end(), 0);
   u_.setZero();
   bc_.setZero();
@@ -480,8 +538,8 @@ void BundleSolver::Linearise() {
   for (int k = 0; k < n_observations_; ++k) {
     ObservationLinearisation& l = obs_[k];
     const Observation& o = net_.observations[k];
-    l.active =
-        l.evaluated && !camera_flagged_[o.camera] && (mask_[o.point] == 0 || pts_[o.point].active);
+    l.active = l.evaluated && !camera_flagged_[o.camera] && !point_flagged_[o.point] &&
+               (mask_[o.point] == 0 || pts_[o.point].active);
     if (!l.active) continue;
     ++active_per_camera[o.camera];
     const int n = l.ncols;
@@ -724,10 +782,11 @@ void BundleSolver::Save() {
 }
 
 void BundleSolver::Restore() {
-  for (int i = 0; i < n_points_; ++i) net_.points[i].xyz = saved_.xyz[i];
+  Network& out = *out_;
+  for (int i = 0; i < n_points_; ++i) out.points[i].xyz = saved_.xyz[i];
   for (int j = 0; j < n_cameras_; ++j) {
-    net_.cameras[j].cam_from_world = saved_.pose[j];
-    net_.cameras[j].intrinsics = saved_.intrinsics[j];
+    out.cameras[j].cam_from_world = saved_.pose[j];
+    out.cameras[j].intrinsics = saved_.intrinsics[j];
   }
 }
 
@@ -756,14 +815,15 @@ bool BundleSolver::ApplyStep(double* max_correction) {
     if (!poses[j].rotation.allFinite() || !poses[j].translation.allFinite()) return false;
   }
 
+  Network& out = *out_;
   double moved = 0;
   for (int i = 0; i < n_points_; ++i) {
     if (!pts_[i].active) continue;
-    net_.points[i].xyz += pts_[i].dx;
+    out.points[i].xyz += pts_[i].dx;
     moved = std::max(moved, pts_[i].dx.cwiseAbs().maxCoeff());
   }
   for (int j = 0; j < n_cameras_; ++j) {
-    Rigid3& pose = net_.cameras[j].cam_from_world;
+    Rigid3& pose = out.cameras[j].cam_from_world;
     if (pose_offset_[j] >= 0 && !camera_flagged_[j]) {
       moved = std::max(moved, (poses[j].Center() - pose.Center()).cwiseAbs().maxCoeff());
       pose = poses[j];
@@ -773,7 +833,7 @@ bool BundleSolver::ApplyStep(double* max_correction) {
     const Intrinsics first = net_.cameras[b.cameras.front()].intrinsics;
     for (int j : b.cameras) {
       for (int q = 0; q < b.n; ++q) {
-        net_.cameras[j].intrinsics[b.index[q]] = first[b.index[q]] + dy_[b.offset + q];
+        out.cameras[j].intrinsics[b.index[q]] = first[b.index[q]] + dy_[b.offset + q];
       }
     }
   }
@@ -784,7 +844,7 @@ bool BundleSolver::ApplyStep(double* max_correction) {
 std::string BundleSolver::DescribeSingularity() const {
   // s_ holds the scaled, undamped reduced matrix. Its null vector, fitted by
   // the similarity directions, names the free component of the datum.
-  const std::string head = "bundle adjustment: the normal equations are singular: ";
+  const std::string head = who_ + ": the normal equations are singular: ";
   if (n_reduced_ == 0) return head + "no camera unknowns";
   Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd> es(s_);
   if (es.info() != Eigen::Success) return head + "(eigen decomposition failed)";
@@ -918,26 +978,23 @@ int BundleSolver::FlagOutliers(double sigma0) {
   return flagged;
 }
 
-void BundleSolver::ComputeCovariance(double sigma0) {
+bool BundleSolver::ComputeCovariance(double sigma0) {
+  // The one covariance code of BundleAdjust and ComputeFullCovariance: the
+  // undamped normal equations at the current values, with the flags, used
+  // observations and x0 (point0_, center0_) the caller set up.
   const double s2 = sigma0 * sigma0;
   Linearise();
   BuildReduced(0.0);
   Eigen::MatrixXd q_yy = Eigen::MatrixXd::Zero(n_reduced_, n_reduced_);
   if (n_reduced_ > 0) {
-    if (!Factor()) {
-      // Cannot happen after a successful solve; flag rather than invent.
-      for (int j = 0; j < n_cameras_; ++j) {
-        if (pose_offset_[j] >= 0 || block_of_camera_[j] >= 0) sol_.cameras[j].flagged = true;
-      }
-      for (int i = 0; i < n_points_; ++i) {
-        if (mask_[i] != 0) sol_.points[i].flagged = true;
-      }
-      return;
-    }
+    if (!Factor()) return false;
     q_yy = scale_.asDiagonal() *
            llt_.solve(Eigen::MatrixXd(Eigen::MatrixXd::Identity(n_reduced_, n_reduced_))) *
            scale_.asDiagonal();
   }
+  // A caller's solution not sized to the network (covariance only) is.
+  if (sol_.points.size() != net_.points.size()) sol_.points.assign(n_points_, PointSolution{});
+  if (sol_.cameras.size() != net_.cameras.size()) sol_.cameras.assign(n_cameras_, CameraSolution{});
 
   // Free network: X = Q0 G_sel, T = G_sel^T X, H = G M7^-1 (header, step 3).
   Eigen::MatrixXd x_c;
@@ -1043,6 +1100,7 @@ void BundleSolver::ComputeCovariance(double sigma0) {
       }
     }
   }
+  return true;
 }
 
 Status BundleSolver::Solve(Clock::time_point start) {
@@ -1096,7 +1154,15 @@ Status BundleSolver::Solve(Clock::time_point start) {
   for (const ObservationSolution& o : sol_.observations) summary.outliers += o.outlier ? 1 : 0;
 
   if (opt_.compute_covariance && has_unknowns) {
-    ComputeCovariance(summary.sigma0);
+    if (!ComputeCovariance(summary.sigma0)) {
+      // Cannot happen after a successful solve; flag rather than invent.
+      for (int j = 0; j < n_cameras_; ++j) {
+        if (pose_offset_[j] >= 0 || block_of_camera_[j] >= 0) sol_.cameras[j].flagged = true;
+      }
+      for (int i = 0; i < n_points_; ++i) {
+        if (mask_[i] != 0) sol_.points[i].flagged = true;
+      }
+    }
   } else {
     Linearise();
     for (int i = 0; i < n_points_; ++i) sol_.points[i].flagged = point_flagged_[i] != 0;
@@ -1108,14 +1174,27 @@ Status BundleSolver::Solve(Clock::time_point start) {
       ++sol_.points[net_.observations[k].point].rays;
     }
   }
+  CountFlags();
+  return Status::Ok();
+}
+
+void BundleSolver::CountFlags() {
+  Summary& summary = sol_.summary;
   summary.points_flagged = 0;
   for (const PointSolution& p : sol_.points) summary.points_flagged += p.flagged ? 1 : 0;
   summary.cameras_flagged = 0;
   for (const CameraSolution& c : sol_.cameras) summary.cameras_flagged += c.flagged ? 1 : 0;
-  return Status::Ok();
 }
 
 }  // namespace
+
+Status ComputeFullCovariance(const Network& network, Solution* solution) {
+  if (solution == nullptr) return Error{"full covariance: solution must not be null"};
+  // Only min_reciprocal_condition is read: the default, as in Adjust().
+  const AdjustmentOptions options;
+  BundleSolver solver(network, options, solution);
+  return solver.FullCovariance();
+}
 
 Status BundleAdjust(Network* network, const AdjustmentOptions& options, Solution* solution) {
   const auto start = Clock::now();

@@ -88,6 +88,11 @@
 //     formed by blocks from X = Q0 G_sel (7 solves of the Schur system):
 //       Q_ii = Q0_ii - H_i X_i^T - X_i H_i^T + H_i (G_sel^T X) H_i^T,
 //       H = G (G_sel^T G)^-1.
+//     ComputeFullCovariance (below) forms the same Q by the same code with
+//     x0 = the current values, i.e. G_sel = G over points and centres: the
+//     minimum-trace covariance of a solution obtained by any method.
+//     (BundleAdjust's x0 is its start, a slightly different datum; the two
+//     agree to first order in |x - x0| / spread.)
 //
 // Singular blocks: a point whose own 3x3 block V_i, or a camera whose own
 // block (pose and interior, from its observations alone), has a Jacobi-
@@ -129,5 +134,34 @@ namespace sepadj {
 // an undefined datum (message names the free component); the network is then
 // unchanged.
 Status BundleAdjust(Network* network, const AdjustmentOptions& options, Solution* solution);
+
+// Full-network covariance at the network's current values (a solved
+// network, e.g. by the separate or accelerated adjustment, whose own
+// covariance is each block's inverse and underestimates): fills
+// solution->points[i].covariance and solution->cameras[j].sigma_center,
+// sigma_omega_phi_kappa_rad and sigma_intrinsics with sigma0^2 * the blocks
+// of N^-1, by the same code as BundleAdjust's covariance. For a free network
+// it is the covariance of the inner-constraint datum (the minimum-trace
+// covariance over points and camera centres) with the inner constraints
+// taken at the current point and centre positions (x0 = the current
+// values, where BundleAdjust takes its start): P Q0 P^T with G_sel = G(x).
+//
+// Used as they are: the observations marked used in solution->observations
+// (sized to the network's; unused ones, and those whose residual cannot be
+// computed or whose sigma_px is not positive, stay out) and
+// solution->summary.sigma0 (finite, >= 0). Flags: a point or camera already
+// flagged in the solution keeps its flag, the others are flagged as
+// BundleAdjust would (own block's reciprocal condition below the default
+// min_reciprocal_condition, or a camera without usable observations); a
+// flagged point or camera is left out of the normal equations and gets zero
+// covariance; summary.points_flagged / cameras_flagged are recounted.
+// solution->points / ->cameras are resized (fresh entries) if not sized to
+// the network. Nothing else in the solution changes (rays, residuals, phi).
+// Does not change the network. Errors, with the solution unchanged: null
+// solution, observations not sized to the network, non-finite sigma0,
+// BundleAdjust's structural errors, and a singular reduced system (an
+// undefined datum; the message names the free component as BundleAdjust's
+// does). Allocates (dense reduced system): not for the hard real-time path.
+Status ComputeFullCovariance(const Network& network, Solution* solution);
 
 }  // namespace sepadj
