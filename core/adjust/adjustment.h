@@ -27,6 +27,11 @@ struct AdjustmentOptions {
   // (phi_prev - phi) / phi_prev, falls below this (and phi did not rise).
   double phi_tolerance = 1e-10;
   bool compute_covariance = true;
+  // separate / accelerated: the full-network covariance (bundle_adjustment.h
+  // ComputeFullCovariance) instead of each block's own inverse, which is
+  // cheaper but optimistic (point std devs ~0.8-0.95 of the full ones).
+  // Not real-time for large networks: it forms the reduced camera system.
+  bool full_covariance = false;
   // Observations whose normalised residual |r_i| / (sigma_i sqrt(q_i))
   // (approximated by |r_i| / (sigma0 sigma_i)) exceeds this are flagged.
   double outlier_threshold = 4.0;

@@ -34,6 +34,7 @@ struct SolveArgs {
   double tolerance = AdjustmentOptions{}.phi_tolerance;
   double outlier_threshold = AdjustmentOptions{}.outlier_threshold;
   bool drop_outliers = false;
+  bool full_covariance = false;
   bool table = false;
   bool quiet = false;
 };
@@ -74,6 +75,7 @@ int RunSolve(const SolveArgs& args) {
   options.phi_tolerance = args.tolerance;
   options.outlier_threshold = args.outlier_threshold;
   options.drop_outliers = args.drop_outliers;
+  options.full_covariance = args.full_covariance;
   if (Status s = options.Validate(); !s.ok()) {
     std::cerr << "sepadj solve: " << s.message() << "\n";
     return 2;
@@ -137,6 +139,8 @@ void AddSolve(CLI::App& app) {
   cmd->add_option("--outlier-threshold", args->outlier_threshold,
                   "flag observations whose normalised residual exceeds this");
   cmd->add_flag("--drop-outliers", args->drop_outliers, "drop flagged observations and re-solve");
+  cmd->add_flag("--full-covariance", args->full_covariance,
+                "separate/accelerated: full-network covariance instead of the block approximation");
   cmd->add_flag("--table", args->table, "print the iteration table even when not on a terminal");
   cmd->add_flag("-q,--quiet", args->quiet, "no table");
   cmd->callback([args] { SetExitCode(RunSolve(*args)); });
