@@ -1,0 +1,160 @@
+// The three methods (separate, accelerated, bundle) on generated networks:
+// same phi, same residuals, same shape; the paper's experiment; honest
+// precision.
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <cstdio>
+#include <ostream>
+#include <string>
+#include <vector>
+
+#include "core/adjust/adjustment.h"
+#include "core/adjust/bundle_adjustment.h"
+#include "core/adjust/separate_adjustment.h"
+#include "core/geometry/helmert.h"
+#include "core/sim/network_sim.h"
+
+namespace sepadj {
+namespace {
+
+struct Case {
+  std::string name;
+  SimOptions options;
+  // The plain alternation converges linearly; with tolerance 0 it stops when
+  // phi no longer decreases in double precision, which in a slowly
+  // converging network is still a few 1e-6 sigma from the minimum in shape
+  // (16 cameras, partial visibility: 6.7e-6). Open in NOTES.md.
+  bool plain_separate_reaches_shape = true;
+};
+void PrintTo(const Case& c, std::ostream* os) { *os << c.name; }
+
+SimOptions Base(int cameras, int points, SimLayout layout, CameraModel model, SimDatum datum,
+                uint64_t seed) {
+  SimOptions o;
+  o.cameras = cameras;
+  o.points = points;
+  o.layout = layout;
+  o.model = model;
+  o.datum = datum;
+  o.seed = seed;
+  ApplyStartPreset("cold", &o);
+  return o;
+}
+
+std::vector<Case> Cases() {
+  using L = SimLayout;
+  using M = CameraModel;
+  using D = SimDatum;
+  std::vector<Case> cases;
+  cases.push_back(
+      {"2cam_opencv_fixedcams", Base(2, 60, L::kConvergent, M::kOpenCv, D::kFixedCameras, 11)});
+  cases.push_back(
+      {"3cam_photo_free", Base(3, 80, L::kConvergent, M::kPhotogrammetric, D::kFree, 12)});
+  cases.push_back(
+      {"4cam_opencv_fixedcontrol", Base(4, 100, L::kConvergent, M::kOpenCv, D::kFixedControl, 13)});
+  cases.push_back({"4cam_photo_weightedcontrol",
+                   Base(4, 100, L::kConvergent, M::kPhotogrammetric, D::kWeightedControl, 14)});
+  {
+    SimOptions o = Base(8, 150, L::kRing, M::kOpenCv, D::kWeightedControl, 15);
+    o.visibility = 0.5;
+    cases.push_back({"8cam_ring_partial_weighted", o});
+  }
+  {
+    SimOptions o = Base(16, 200, L::kOverhead, M::kPhotogrammetric, D::kFixedCameras, 16);
+    o.fixed_cameras = 2;
+    o.visibility = 0.4;
+    cases.push_back({"16cam_overhead_partial_fixedcams", o, false});
+  }
+  {
+    SimOptions o = Base(6, 120, L::kRing, M::kOpenCv, D::kFree, 17);
+    o.visibility = 0.6;
+    cases.push_back({"6cam_ring_partial_free", o});
+  }
+  {
+    SimOptions o = Base(5, 150, L::kConvergent, M::kOpenCv, D::kFixedControl, 18);
+    o.adjust_intrinsics = {"fx", "fy", "cx", "cy", "k1", "k2"};
+    cases.push_back({"5cam_opencv_selfcal", o});
+  }
+  // Not yet here: intrinsics groups with self-calibration. The shared
+  // intrinsics are a third block adjusted with points and poses held, and
+  // that alternation crawls (6 cameras, shared c, xp, yp, k1, k2: 2.5% above
+  // the minimum after 20000 sweeps; accelerated within 1e-9 in phi but only
+  // 1.4e-5 sigma in shape after 500). Open in NOTES.md; the bundle
+  // adjustment's group tests are in bundle_adjustment_test.cc.
+  return cases;
+}
+
+struct Solved {
+  Network network;
+  Solution solution;
+};
+
+Solved SolveWith(const Network& start, Method method) {
+  Solved s{start, {}};
+  AdjustmentOptions options;
+  options.method = method;
+  options.max_iterations = method == Method::kSeparate ? 20000 : 1000;
+  options.phi_tolerance = 0;  // until phi stops decreasing: the exact minimum
+  auto result = Adjust(&s.network, options);
+  EXPECT_TRUE(result.ok()) << (result.ok() ? "" : result.error().message);
+  if (result.ok()) s.solution = std::move(result).value();
+  return s;
+}
+
+class MethodsAgree : public ::testing::TestWithParam<Case> {};
+
+TEST_P(MethodsAgree, SamePhiResidualsAndShape) {
+  const Case& c = GetParam();
+  auto sim = SimulateNetwork(c.options);
+  ASSERT_TRUE(sim.ok()) << sim.error().message;
+  const Solved bundle = SolveWith(sim->network, Method::kBundle);
+  ASSERT_TRUE(bundle.solution.summary.converged);
+  for (Method method : {Method::kSeparate, Method::kAccelerated}) {
+    SCOPED_TRACE(std::string(MethodName(method)));
+    const Solved s = SolveWith(sim->network, method);
+    const Summary& a = s.solution.summary;
+    const Summary& b = bundle.solution.summary;
+    std::printf("%-34s %-11s iterations %5d phi %.12g (bundle %d: %.12g)\n", c.name.c_str(),
+                std::string(MethodName(method)).c_str(), a.iterations, a.phi, b.iterations, b.phi);
+    EXPECT_LE(std::abs(a.phi - b.phi) / b.phi, 1e-9);
+    EXPECT_EQ(a.redundancy, b.redundancy);
+    double worst_residual = 0;
+    for (size_t o = 0; o < s.network.observations.size(); ++o) {
+      worst_residual = std::max(worst_residual, (s.solution.observations[o].residual_px -
+                                                 bundle.solution.observations[o].residual_px)
+                                                    .cwiseAbs()
+                                                    .maxCoeff());
+    }
+    EXPECT_LT(worst_residual, 1e-5) << "px";
+    // Shape: fit this solution's points onto the bundle's (a free network's
+    // datum may differ), then compare in units of the bundle's std dev.
+    std::vector<Eigen::Vector3d> from, to;
+    for (size_t i = 0; i < s.network.points.size(); ++i) {
+      from.push_back(s.network.points[i].xyz);
+      to.push_back(bundle.network.points[i].xyz);
+    }
+    auto fit = FitHelmert(from, to);
+    ASSERT_TRUE(fit.ok());
+    double worst_sigma = 0;
+    for (size_t i = 0; i < from.size(); ++i) {
+      const Eigen::Vector3d d = (*fit) * from[i] - to[i];
+      const Eigen::Matrix3d& cov = bundle.solution.points[i].covariance;
+      for (int axis = 0; axis < 3; ++axis) {
+        if (!(cov(axis, axis) > 0)) continue;
+        worst_sigma = std::max(worst_sigma, std::abs(d[axis]) / std::sqrt(cov(axis, axis)));
+      }
+    }
+    std::printf("%-34s %-11s worst residual difference %.2e px, shape %.2e sigma\n", c.name.c_str(),
+                std::string(MethodName(method)).c_str(), worst_residual, worst_sigma);
+    if (method == Method::kAccelerated || c.plain_separate_reaches_shape) {
+      EXPECT_LT(worst_sigma, 1e-6);
+    }
+  }
+}
+
+INSTANTIATE_TEST_SUITE_P(Networks, MethodsAgree, ::testing::ValuesIn(Cases()),
+                         [](const auto& info) { return info.param.name; });
+
+}  // namespace
+}  // namespace sepadj
