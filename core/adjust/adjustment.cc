@@ -97,8 +97,7 @@ Result<Solution> Adjust(Network* network, const AdjustmentOptions& options) {
   Status status = options.method == Method::kBundle ? BundleAdjust(network, options, &solution)
                                                     : SeparateAdjust(network, options, &solution);
   if (!status.ok()) return Error{status.message()};
-  if (options.method != Method::kBundle && options.compute_covariance &&
-      options.full_covariance) {
+  if (options.method != Method::kBundle && options.compute_covariance && options.full_covariance) {
     if (Status s = ComputeFullCovariance(*network, &solution); !s.ok()) {
       return Error{s.message()};
     }
