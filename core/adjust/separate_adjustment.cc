@@ -87,8 +87,9 @@ Status SeparateAdjuster::Prepare(const Network& network) {
   camera_obs_begin_.assign(n_cameras_ + 1, 0);
   for (const Observation& o : network.observations) {
     if (o.camera < 0 || o.camera >= n_cameras_ || o.point < 0 || o.point >= n_points_) {
-      return Error{"SeparateAdjuster: observation refers to a camera or point "
-                   "out of range (validate the network first)"};
+      return Error{
+          "SeparateAdjuster: observation refers to a camera or point "
+          "out of range (validate the network first)"};
     }
     ++point_obs_begin_[o.point + 1];
     ++camera_obs_begin_[o.camera + 1];
@@ -152,8 +153,7 @@ Status SeparateAdjuster::Prepare(const Network& network) {
     GroupBlock g;
     const Camera& first = network.cameras[cams.front()];
     g.n = static_cast<int>(first.adjust_intrinsics.size());
-    std::copy(first.adjust_intrinsics.begin(), first.adjust_intrinsics.end(),
-              g.intrinsics.begin());
+    std::copy(first.adjust_intrinsics.begin(), first.adjust_intrinsics.end(), g.intrinsics.begin());
     g.cameras_begin = static_cast<int>(group_cameras_.size());
     for (int j : cams) {
       group_cameras_.push_back(j);
@@ -406,8 +406,8 @@ bool SeparateAdjuster::SimilarityCorrection(Network* network, SweepFigures* figu
       const Camera& cam = network->cameras[obs.camera];
       // Motion of the point relative to the camera under S.
       const bool camera_moves = camera_blocks_[obs.camera].pose_adjusted;
-      if (camera_moves && mask == 7u) continue;    // invariant
-      if (!camera_moves && mask == 0u) continue;   // nothing moves
+      if (camera_moves && mask == 7u) continue;   // invariant
+      if (!camera_moves && mask == 0u) continue;  // nothing moves
       const Matrix67 rel = camera_moves ? Matrix67(-fixed_part) : moving;
       const Eigen::Vector3d xc = cam.cam_from_world * point.xyz;
       Eigen::Vector2d r;
@@ -612,9 +612,8 @@ void SeparateAdjuster::RunIterations(Network* network) {
         } else {
           double moved = 0;
           for (int i = 0; i < n_points_; ++i) {
-            moved = std::max(moved, (next_.segment<3>(3 * i) - x_.segment<3>(3 * i))
-                                        .cwiseAbs()
-                                        .maxCoeff());
+            moved = std::max(
+                moved, (next_.segment<3>(3 * i) - x_.segment<3>(3 * i)).cwiseAbs().maxCoeff());
           }
           figures.max_correction = std::max(figures.max_correction, moved);
         }
@@ -636,7 +635,8 @@ void SeparateAdjuster::RunIterations(Network* network) {
     }
     const double decrease = phi - phi_new;
     phi = phi_new;
-    if (phi_new == 0 || (decrease >= 0 && decrease <= options_.phi_tolerance * (phi_new + decrease))) {
+    if (phi_new == 0 ||
+        (decrease >= 0 && decrease <= options_.phi_tolerance * (phi_new + decrease))) {
       summary.termination = Termination::kConverged;
       summary.converged = true;
       break;
@@ -685,7 +685,8 @@ void SeparateAdjuster::ComputeCovariances(const Network& network) {
     }
     if (point.is_control) {
       for (int a = 0; a < 3; ++a) {
-        if (!point.control.IsFixed(a)) u(a, a) += 1.0 / (point.control.sigma[a] * point.control.sigma[a]);
+        if (!point.control.IsFixed(a))
+          u(a, a) += 1.0 / (point.control.sigma[a] * point.control.sigma[a]);
       }
     }
     for (int a = 0; a < 3; ++a) {
@@ -750,7 +751,8 @@ void SeparateAdjuster::ComputeCovariances(const Network& network) {
     }
     for (int p = 0; p < shared; ++p) {
       const int idx = pose + block.n_own + p;
-      cs.sigma_intrinsics[groups_[block.group].intrinsics[p]] = std::sqrt(std::max(q(idx, idx), 0.0));
+      cs.sigma_intrinsics[groups_[block.group].intrinsics[p]] =
+          std::sqrt(std::max(q(idx, idx), 0.0));
     }
   }
 }

@@ -153,14 +153,14 @@ class SeparateAdjuster {
   int n_points_ = 0;
   int n_observations_ = 0;
   bool free_network_ = false;
-  std::vector<int> point_obs_begin_;   // CSR: observations of point i
+  std::vector<int> point_obs_begin_;  // CSR: observations of point i
   std::vector<int> point_obs_;
   std::vector<int> camera_obs_begin_;  // CSR: observations of camera j
   std::vector<int> camera_obs_;
   std::vector<Eigen::Vector2d> weight_;  // 1 / sigma^2 per observation
   std::vector<CameraBlock> camera_blocks_;
   std::vector<GroupBlock> groups_;
-  std::vector<int> group_cameras_;       // members of each group, CSR by GroupBlock
+  std::vector<int> group_cameras_;                  // members of each group, CSR by GroupBlock
   std::vector<unsigned char> point_adjusted_mask_;  // bit a: coordinate a adjusted
   std::vector<unsigned char> point_skip_;           // flagged: left out of resection
   std::vector<unsigned char> similarity_mask_;      // coordinates the similarity moves
@@ -176,7 +176,6 @@ class SeparateAdjuster {
 };
 
 // Convenience: Prepare + Solve on a copy-free network, for offline use.
-Status SeparateAdjust(Network* network, const AdjustmentOptions& options,
-                      Solution* solution);
+Status SeparateAdjust(Network* network, const AdjustmentOptions& options, Solution* solution);
 
 }  // namespace sepadj
