@@ -40,6 +40,10 @@ constexpr int kMaxAttempts = 16;
 // A step below this many standard deviations of every unknown cannot change
 // phi any more (its effect is below the round-off of phi).
 constexpr double kTinyScaledStep = 1e-10;
+// A predicted decrease below this fraction of phi is below the round-off of
+// summing phi over the observations: no step can show it, so a failed step
+// there is the minimum (phi_tolerance 0 means "to the minimum", not "never").
+constexpr double kPhiRoundOff = 1e-13;
 
 double Micros(Clock::time_point a, Clock::time_point b) {
   return std::chrono::duration<double, std::micro>(b - a).count();
@@ -937,7 +941,8 @@ Termination BundleSolver::RunIterations(Clock::time_point start, Status* error) 
       Restore();
       // At the minimum a step can only gain round-off: that is convergence,
       // not failure.
-      if (pred <= opt_.phi_tolerance * phi || scaled_step < kTinyScaledStep) {
+      if (pred <= std::max(opt_.phi_tolerance, kPhiRoundOff) * phi ||
+          scaled_step < kTinyScaledStep) {
         ComputePhi(net_, &sol_.observations);
         return Termination::kConverged;
       }

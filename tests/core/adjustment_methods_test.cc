@@ -5,6 +5,7 @@
 
 #include <cmath>
 #include <cstdio>
+#include <limits>
 #include <ostream>
 #include <string>
 #include <vector>
@@ -21,11 +22,6 @@ namespace {
 struct Case {
   std::string name;
   SimOptions options;
-  // The plain alternation converges linearly; with tolerance 0 it stops when
-  // phi no longer decreases in double precision, which in a slowly
-  // converging network is still a few 1e-6 sigma from the minimum in shape
-  // (16 cameras, partial visibility: 6.7e-6). Open in NOTES.md.
-  bool plain_separate_reaches_shape = true;
 };
 void PrintTo(const Case& c, std::ostream* os) { *os << c.name; }
 
@@ -64,7 +60,7 @@ std::vector<Case> Cases() {
     SimOptions o = Base(16, 200, L::kOverhead, M::kPhotogrammetric, D::kFixedCameras, 16);
     o.fixed_cameras = 2;
     o.visibility = 0.4;
-    cases.push_back({"16cam_overhead_partial_fixedcams", o, false});
+    cases.push_back({"16cam_overhead_partial_fixedcams", o});
   }
   {
     SimOptions o = Base(6, 120, L::kRing, M::kOpenCv, D::kFree, 17);
@@ -147,9 +143,19 @@ TEST_P(MethodsAgree, SamePhiResidualsAndShape) {
     }
     std::printf("%-34s %-11s worst residual difference %.2e px, shape %.2e sigma\n", c.name.c_str(),
                 std::string(MethodName(method)).c_str(), worst_residual, worst_sigma);
-    if (method == Method::kAccelerated || c.plain_separate_reaches_shape) {
-      EXPECT_LT(worst_sigma, 1e-6);
-    }
+    // What phi can resolve: a point error d_i (with the datum fitted out)
+    // raises phi by at least (d_i / sigma_i)^2 sigma0^2 (Cauchy-Schwarz on
+    // dx^T N dx), so phi known to round-off (n terms, each to eps) knows the
+    // shape to sqrt(excess + n eps phi) / sigma0. The plain alternation
+    // converges linearly and, with tolerance 0, stops when phi no longer
+    // decreases in double precision: near that limit (4cam_photo_weighted:
+    // 1.5e-6, 16cam partial: 6.7e-6). Accelerated must do better than 1e-6.
+    const double excess = std::abs(a.phi - b.phi);
+    const double round_off = static_cast<double>(s.network.observations.size()) * 2 *
+                             std::numeric_limits<double>::epsilon() * b.phi;
+    const double resolution = 2 * std::sqrt(excess + round_off) / b.sigma0;
+    EXPECT_LT(worst_sigma, method == Method::kAccelerated ? 1e-6 : std::max(1e-6, resolution))
+        << "phi resolves shape to " << resolution << " sigma";
   }
 }
 
