@@ -2,6 +2,7 @@
 
 #include <Eigen/Cholesky>
 #include <Eigen/Eigenvalues>
+#include <Eigen/Geometry>
 #include <algorithm>
 #include <array>
 #include <chrono>
@@ -18,9 +19,13 @@ namespace sepadj {
 namespace {
 
 using Clock = std::chrono::steady_clock;
+using sweep::InverseBlock;
+using sweep::SolveBlock;
 constexpr int kMaxBlock = 6 + kMaxIntrinsics;
 using BlockMatrix = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, 0, kMaxBlock, kMaxBlock>;
 using BlockVector = Eigen::Matrix<double, Eigen::Dynamic, 1, 0, kMaxBlock, 1>;
+using Matrix6 = Eigen::Matrix<double, 6, 6>;
+using Vector6 = Eigen::Matrix<double, 6, 1>;
 using Matrix67 = Eigen::Matrix<double, 3, 7>;
 using Matrix7 = Eigen::Matrix<double, 7, 7>;
 using Vector7 = Eigen::Matrix<double, 7, 1>;
@@ -29,37 +34,57 @@ double Micros(Clock::time_point a, Clock::time_point b) {
   return std::chrono::duration<double, std::micro>(b - a).count();
 }
 
-// Solves the symmetric positive (semi-)definite system n * x = -g after
-// Jacobi scaling; returns false when the scaled matrix's reciprocal
-// condition (estimated from the LDLT pivots) is below `min_rcond`.
-template <class Matrix, class Vector>
-bool SolveBlock(const Matrix& n, const Vector& g, double min_rcond, Vector* x,
-                Vector* scale_out = nullptr) {
-  Vector d = n.diagonal();
-  for (int i = 0; i < d.size(); ++i) {
-    if (!(d[i] > 0) || !std::isfinite(d[i])) return false;
-    d[i] = 1.0 / std::sqrt(d[i]);
-  }
-  const Matrix scaled = d.asDiagonal() * n * d.asDiagonal();
-  Eigen::LDLT<Matrix> ldlt(scaled);
-  if (ldlt.info() != Eigen::Success) return false;
-  const auto pivots = ldlt.vectorD();
-  const double lo = pivots.minCoeff(), hi = pivots.maxCoeff();
-  if (!(lo > min_rcond * hi)) return false;
-  *x = -(d.asDiagonal() * ldlt.solve(d.asDiagonal() * g));
-  if (scale_out != nullptr) *scale_out = d;
-  return x->allFinite();
+// RotationFromVector, with sin(t)/t and (1 - cos(t))/t^2 from their series
+// for the small angles of corrections and Anderson states (|w| < 0.1: 7
+// terms are exact to the last bit): cheaper than sin and cos and, unlike
+// 1 - cos(t), free of cancellation. Same rotation to rounding.
+Eigen::Matrix3d RotationFromCorrection(const Eigen::Vector3d& w) {
+  const double t2 = w.squaredNorm();
+  if (!(t2 < 1e-2)) return RotationFromVector(w);
+  const double a =
+      1.0 +
+      t2 * (-1.0 / 6 +
+            t2 * (1.0 / 120 +
+                  t2 * (-1.0 / 5040 +
+                        t2 * (1.0 / 362880 + t2 * (-1.0 / 39916800 + t2 * (1.0 / 6227020800.0))))));
+  const double b =
+      0.5 +
+      t2 * (-1.0 / 24 +
+            t2 * (1.0 / 720 +
+                  t2 * (-1.0 / 40320 + t2 * (1.0 / 3628800 + t2 * (-1.0 / 479001600 +
+                                                                   t2 * (1.0 / 87178291200.0))))));
+  const Eigen::Matrix3d k = Skew(w);
+  return Eigen::Matrix3d::Identity() + a * k + b * (k * k);
 }
 
-// The inverse of a block that SolveBlock accepted.
-template <class Matrix>
-Matrix InverseBlock(const Matrix& n) {
-  Eigen::Matrix<double, Matrix::RowsAtCompileTime, 1, 0, Matrix::MaxRowsAtCompileTime, 1> d =
-      n.diagonal().cwiseSqrt().cwiseInverse();
-  const Matrix scaled = d.asDiagonal() * n * d.asDiagonal();
-  Eigen::LDLT<Matrix> ldlt(scaled);
-  Matrix identity = Matrix::Identity(n.rows(), n.cols());
-  return d.asDiagonal() * ldlt.solve(identity) * d.asDiagonal();
+// VectorFromRotation, with atan(u)/u from its series for small rotations.
+Eigen::Vector3d VectorFromCorrection(const Eigen::Matrix3d& r) {
+  Eigen::Quaterniond q(r);
+  q.normalize();
+  if (q.w() < 0) q.coeffs() = -q.coeffs();
+  const Eigen::Vector3d xyz = q.vec();
+  const double s = xyz.norm();
+  if (s < 1e-12) return 2.0 * xyz;  // as VectorFromRotation
+  const double u = s / q.w();
+  if (!(u < 1e-2)) return xyz * (2.0 * std::atan2(s, q.w()) / s);
+  // theta / s = 2 atan(s / w) / s = 2 atan(u) / (u w).
+  const double u2 = u * u;
+  const double atan_ratio =
+      1.0 +
+      u2 * (-1.0 / 3 +
+            u2 * (1.0 / 5 + u2 * (-1.0 / 7 + u2 * (1.0 / 9 + u2 * (-1.0 / 11 + u2 * (1.0 / 13))))));
+  return xyz * (2.0 * atan_ratio / q.w());
+}
+
+// SolveBlock, through the closed form when that is sure to give the same
+// decision (sweep_kernel.h).
+bool SolvePoseBlock(const Matrix6& v, const Vector6& b, double min_rcond, Vector6* delta) {
+  if (sweep::SolveBlockFast<6>(v, b, min_rcond, delta)) return true;
+  const BlockMatrix n = v;
+  BlockVector x;
+  if (!SolveBlock(n, BlockVector(b), min_rcond, &x)) return false;
+  *delta = x;
+  return true;
 }
 
 }  // namespace
@@ -81,9 +106,10 @@ Status SeparateAdjuster::Prepare(const Network& network) {
   n_points_ = static_cast<int>(network.points.size());
   n_observations_ = static_cast<int>(network.observations.size());
   free_network_ = IsFreeNetwork(network);
+  parameter_count_ = ParameterCount(network);
 
-  // Observation index (CSR), by point and by camera.
-  point_obs_begin_.assign(n_points_ + 1, 0);
+  // Observation index (CSR) by camera, for the generic paths.
+  std::vector<int> point_obs_begin(n_points_ + 1, 0), point_obs(n_observations_);
   camera_obs_begin_.assign(n_cameras_ + 1, 0);
   for (const Observation& o : network.observations) {
     if (o.camera < 0 || o.camera >= n_cameras_ || o.point < 0 || o.point >= n_points_) {
@@ -91,19 +117,18 @@ Status SeparateAdjuster::Prepare(const Network& network) {
           "SeparateAdjuster: observation refers to a camera or point "
           "out of range (validate the network first)"};
     }
-    ++point_obs_begin_[o.point + 1];
+    ++point_obs_begin[o.point + 1];
     ++camera_obs_begin_[o.camera + 1];
   }
-  for (int i = 0; i < n_points_; ++i) point_obs_begin_[i + 1] += point_obs_begin_[i];
+  for (int i = 0; i < n_points_; ++i) point_obs_begin[i + 1] += point_obs_begin[i];
   for (int j = 0; j < n_cameras_; ++j) camera_obs_begin_[j + 1] += camera_obs_begin_[j];
-  point_obs_.resize(n_observations_);
   camera_obs_.resize(n_observations_);
   {
-    std::vector<int> pfill(point_obs_begin_.begin(), point_obs_begin_.end() - 1);
+    std::vector<int> pfill(point_obs_begin.begin(), point_obs_begin.end() - 1);
     std::vector<int> cfill(camera_obs_begin_.begin(), camera_obs_begin_.end() - 1);
     for (int k = 0; k < n_observations_; ++k) {
       const Observation& o = network.observations[k];
-      point_obs_[pfill[o.point]++] = k;
+      point_obs[pfill[o.point]++] = k;
       camera_obs_[cfill[o.camera]++] = k;
     }
   }
@@ -113,7 +138,6 @@ Status SeparateAdjuster::Prepare(const Network& network) {
   }
 
   point_adjusted_mask_.resize(n_points_);
-  point_skip_.assign(n_points_, 0);
   for (int i = 0; i < n_points_; ++i) {
     const Point& p = network.points[i];
     unsigned char mask = 0;
@@ -163,6 +187,38 @@ Status SeparateAdjuster::Prepare(const Network& network) {
     groups_.push_back(g);
   }
 
+  control_points_.clear();
+  weighted_control_ = 0;
+  for (int i = 0; i < n_points_; ++i) {
+    const Point& p = network.points[i];
+    if (!p.is_control) continue;
+    control_points_.push_back(i);
+    for (int a = 0; a < 3; ++a) weighted_control_ += p.control.IsFixed(a) ? 0 : 1;
+  }
+
+  // Similarity correction: the image residual between a moving camera and a
+  // point that moves in full is invariant, and nothing moves between a fixed
+  // camera and a point that does not move: only the rest enters its system.
+  datum_obs_.clear();
+  moving_control_points_.clear();
+  for (int i = 0; i < n_points_; ++i) {
+    const unsigned mask = similarity_mask_[i];
+    for (int k = point_obs_begin[i]; k < point_obs_begin[i + 1]; ++k) {
+      const int o = point_obs[k];
+      const bool camera_moves = camera_blocks_[network.observations[o].camera].pose_adjusted;
+      if (camera_moves && mask == 7u) continue;
+      if (!camera_moves && mask == 0u) continue;
+      datum_obs_.push_back(o);
+    }
+    if (network.points[i].is_control && mask != 0) moving_control_points_.push_back(i);
+  }
+
+  // Packed layout, camera state.
+  packed_.Build(network, point_adjusted_mask_);
+  pose_.resize(n_cameras_);
+  intrinsics_.resize(n_cameras_);
+  params_.resize(n_cameras_);
+
   // Anderson state layout: points (3 each), cameras (6 + own), groups.
   int offset = 3 * n_points_;
   for (CameraBlock& b : camera_blocks_) {
@@ -193,112 +249,140 @@ Status SeparateAdjuster::Prepare(const Network& network) {
   return Status::Ok();
 }
 
-// --- Intersection -----------------------------------------------------------
+// --- Packed state ---------------------------------------------------------------
 
-void SeparateAdjuster::IntersectPoints(Network* network, SweepFigures* figures) {
-  const double min_rcond = options_.min_reciprocal_condition;
-  for (int i = 0; i < n_points_; ++i) {
-    const unsigned mask = point_adjusted_mask_[i];
-    if (mask == 0) continue;
-    Point& point = network->points[i];
-    Eigen::Matrix3d u = Eigen::Matrix3d::Zero();
-    Eigen::Vector3d b = Eigen::Vector3d::Zero();
-    int rays = 0;
-    for (int k = point_obs_begin_[i]; k < point_obs_begin_[i + 1]; ++k) {
-      const int o = point_obs_[k];
-      if (!solution_.observations[o].used) continue;
-      const Observation& obs = network->observations[o];
-      const Camera& cam = network->cameras[obs.camera];
-      const Eigen::Vector3d xc = cam.cam_from_world * point.xyz;
-      Eigen::Vector2d r;
-      Eigen::Matrix<double, 2, 3> dp;
-      if (!ObservationResidual(cam.intrinsics, xc, obs.uv, &r, &dp, nullptr)) continue;
-      const Eigen::Matrix<double, 2, 3> a = dp * cam.cam_from_world.rotation;
-      const Eigen::Matrix<double, 2, 3> wa = weight_[o].asDiagonal() * a;
-      u.noalias() += a.transpose() * wa;
-      b.noalias() += wa.transpose() * r;
-      ++rays;
-    }
-    if (point.is_control) {
-      for (int a = 0; a < 3; ++a) {
-        if (point.control.IsFixed(a)) continue;
-        const double w = 1.0 / (point.control.sigma[a] * point.control.sigma[a]);
-        u(a, a) += w;
-        b[a] += w * (point.xyz[a] - point.control.xyz[a]);
-      }
-    }
-    for (int a = 0; a < 3; ++a) {
-      if (mask & (1u << a)) continue;
-      u.row(a).setZero();
-      u.col(a).setZero();
-      u(a, a) = 1.0;
-      b[a] = 0.0;
-    }
-    for (int a = 0; a < 3; ++a) metric_[3 * i + a] = std::sqrt(std::max(u(a, a), 0.0));
-    solution_.points[i].rays = rays;
-    Eigen::Vector3d dx;
-    if (!SolveBlock(u, b, min_rcond, &dx)) {
-      if (!solution_.points[i].flagged) {
-        solution_.points[i].flagged = true;
-        point_skip_[i] = 1;
-      }
-      continue;
-    }
-    solution_.points[i].flagged = false;
-    point_skip_[i] = 0;
-    point.xyz += dx;
-    figures->max_correction = std::max(figures->max_correction, dx.cwiseAbs().maxCoeff());
+void SeparateAdjuster::RefreshCamera(int j) {
+  sweep::MakeCameraParams(pose_[j], intrinsics_[j], params_[j].kind,
+                          camera_blocks_[j].accumulated(), &params_[j]);
+}
+
+void SeparateAdjuster::LoadValues(const Network& network) {
+  for (int j = 0; j < n_cameras_; ++j) {
+    const Camera& c = network.cameras[j];
+    const CameraBlock& b = camera_blocks_[j];
+    pose_[j] = c.cam_from_world;
+    intrinsics_[j] = c.intrinsics;
+    params_[j].kind = sweep::ChooseKind(c.intrinsics, b.n_own > 0 || b.group >= 0);
+    RefreshCamera(j);
+  }
+  packed_.LoadValues(network, params_);
+}
+
+void SeparateAdjuster::StoreValues(Network* network) const {
+  for (int i = 0; i < n_points_; ++i) network->points[i].xyz = packed_.PointXyz(i);
+  for (int j = 0; j < n_cameras_; ++j) {
+    network->cameras[j].cam_from_world = pose_[j];
+    network->cameras[j].intrinsics = intrinsics_[j];
   }
 }
 
-// --- Resection ----------------------------------------------------------------
+sweep::PassResult SeparateAdjuster::Pass(bool last) {
+  sweep::PassOptions o;
+  o.min_reciprocal_condition = options_.min_reciprocal_condition;
+  o.write_metric = options_.method == Method::kAccelerated && options_.anderson_depth > 0;
+  o.stage_resection = !last;
+  pass_ = packed_.Pass(params_, o);
+  return pass_;
+}
 
-void SeparateAdjuster::ResectCameras(Network* network, SweepFigures* figures) {
+bool SeparateAdjuster::Residual(const Network& network, int o, Eigen::Vector3d* xc,
+                                Eigen::Vector2d* r, Eigen::Matrix<double, 2, 3>* dp,
+                                IntrinsicsJacobian* dk) const {
+  const Observation& obs = network.observations[o];
+  *xc = pose_[obs.camera] * packed_.PointXyz(obs.point);
+  return ObservationResidual(intrinsics_[obs.camera], *xc, obs.uv, r, dp, dk);
+}
+
+// --- Resection ------------------------------------------------------------------
+
+void SeparateAdjuster::UpdateCamera(int j, const double* delta, SweepFigures* figures) {
+  const CameraBlock& block = camera_blocks_[j];
+  const int pose = block.pose_adjusted ? 6 : 0;
+  Rigid3& cam = pose_[j];
+  if (pose) {
+    const Eigen::Vector3d center = cam.Center();
+    const Eigen::Matrix3d rot = RotationFromCorrection({delta[0], delta[1], delta[2]});
+    cam.rotation = rot * cam.rotation;
+    cam.translation = rot * cam.translation + Eigen::Vector3d(delta[3], delta[4], delta[5]);
+    figures->max_correction =
+        std::max(figures->max_correction, (cam.Center() - center).cwiseAbs().maxCoeff());
+  }
+  for (int q = 0; q < block.n_own; ++q) intrinsics_[j][block.own[q]] += delta[pose + q];
+  RefreshCamera(j);
+}
+
+void SeparateAdjuster::ResectCameras(const Network& network, SweepFigures* figures) {
   const double min_rcond = options_.min_reciprocal_condition;
+  // Pose-only cameras: the pass accumulated their systems at the new points;
+  // solved kLanes at a time, the exact SolveBlock for what the closed form
+  // does not accept.
+  int batch[sweep::kLanes];
+  int count = 0;
+  const auto solve_batch = [&]() {
+    double delta[6][sweep::kLanes], diagonal[6][sweep::kLanes];
+    const sweep::LaneBits accepted =
+        packed_.SolveCameraSystems(batch, count, min_rcond, delta, diagonal);
+    for (int c = 0; c < count; ++c) {
+      const int j = batch[c];
+      const CameraBlock& block = camera_blocks_[j];
+      for (int q = 0; q < 6; ++q) {
+        metric_[block.state_offset + q] = std::sqrt(std::max(diagonal[q][c], 0.0));
+      }
+      double d[6];
+      if ((accepted >> c) & 1u) {
+        for (int q = 0; q < 6; ++q) d[q] = delta[q][c];
+      } else {
+        Matrix6 v;
+        Vector6 b;
+        packed_.CameraSystem(j, &v, &b);
+        Vector6 x;
+        if (!SolvePoseBlock(v, b, min_rcond, &x)) {
+          solution_.cameras[j].flagged = true;
+          continue;
+        }
+        for (int q = 0; q < 6; ++q) d[q] = x[q];
+      }
+      solution_.cameras[j].flagged = false;
+      UpdateCamera(j, d, figures);
+    }
+    count = 0;
+  };
+  for (int j = 0; j < n_cameras_; ++j) {
+    if (!camera_blocks_[j].accumulated()) continue;
+    batch[count++] = j;
+    if (count == sweep::kLanes) solve_batch();
+  }
+  if (count > 0) solve_batch();
+
+  // Cameras with own interior unknowns (or only those): the generic path.
   for (int j = 0; j < n_cameras_; ++j) {
     const CameraBlock& block = camera_blocks_[j];
     const int size = block.size();
-    if (size == 0) continue;
-    Camera& cam = network->cameras[j];
+    if (size == 0 || block.accumulated()) continue;
     const int pose = block.pose_adjusted ? 6 : 0;
     BlockMatrix v = BlockMatrix::Zero(size, size);
     BlockVector b = BlockVector::Zero(size);
-    Eigen::Matrix<double, 6, 6> v6 = Eigen::Matrix<double, 6, 6>::Zero();
-    Eigen::Matrix<double, 6, 1> b6 = Eigen::Matrix<double, 6, 1>::Zero();
-    const bool fast = (size == 6 && pose == 6);
     IntrinsicsJacobian dk;
     for (int k = camera_obs_begin_[j]; k < camera_obs_begin_[j + 1]; ++k) {
       const int o = camera_obs_[k];
-      const Observation& obs = network->observations[o];
-      if (!solution_.observations[o].used || point_skip_[obs.point]) continue;
-      const Eigen::Vector3d xc = cam.cam_from_world * network->points[obs.point].xyz;
+      if (!solution_.observations[o].used || packed_.PointFlagged(network.observations[o].point)) {
+        continue;
+      }
+      Eigen::Vector3d xc;
       Eigen::Vector2d r;
       Eigen::Matrix<double, 2, 3> dp;
-      if (!ObservationResidual(cam.intrinsics, xc, obs.uv, &r, &dp,
-                               block.n_own > 0 ? &dk : nullptr)) {
-        continue;
-      }
+      if (!Residual(network, o, &xc, &r, &dp, block.n_own > 0 ? &dk : nullptr)) continue;
       // d X_cam / d dw = -[X_cam]_x, d X_cam / d dt = I.
-      Eigen::Matrix<double, 2, 6> jp;
-      jp.leftCols<3>().noalias() = -dp * Skew(xc);
-      jp.rightCols<3>() = dp;
-      if (fast) {
-        const Eigen::Matrix<double, 2, 6> wj = weight_[o].asDiagonal() * jp;
-        v6.noalias() += jp.transpose() * wj;
-        b6.noalias() += wj.transpose() * r;
-        continue;
-      }
       Eigen::Matrix<double, 2, Eigen::Dynamic, 0, 2, kMaxBlock> jac(2, size);
-      if (pose) jac.leftCols<6>() = jp;
+      if (pose) {
+        jac.leftCols<3>().noalias() = -dp * Skew(xc);
+        jac.middleCols<3>(3) = dp;
+      }
       for (int q = 0; q < block.n_own; ++q) jac.col(pose + q) = dk.col(block.own[q]);
       const Eigen::Matrix<double, 2, Eigen::Dynamic, 0, 2, kMaxBlock> wj =
           weight_[o].asDiagonal() * jac;
       v.noalias() += jac.transpose() * wj;
       b.noalias() += wj.transpose() * r;
-    }
-    if (fast) {
-      v = v6;
-      b = b6;
     }
     for (int q = 0; q < size; ++q) {
       const int off = pose ? q : 6 + q;
@@ -310,19 +394,11 @@ void SeparateAdjuster::ResectCameras(Network* network, SweepFigures* figures) {
       continue;
     }
     solution_.cameras[j].flagged = false;
-    if (pose) {
-      const Eigen::Vector3d center = cam.cam_from_world.Center();
-      const Eigen::Matrix3d rot = RotationFromVector(delta.head<3>());
-      cam.cam_from_world.rotation = rot * cam.cam_from_world.rotation;
-      cam.cam_from_world.translation = rot * cam.cam_from_world.translation + delta.segment<3>(3);
-      figures->max_correction = std::max(
-          figures->max_correction, (cam.cam_from_world.Center() - center).cwiseAbs().maxCoeff());
-    }
-    for (int q = 0; q < block.n_own; ++q) cam.intrinsics[block.own[q]] += delta[pose + q];
+    UpdateCamera(j, delta.data(), figures);
   }
 }
 
-void SeparateAdjuster::AdjustGroups(Network* network, SweepFigures* figures) {
+void SeparateAdjuster::AdjustGroups(const Network& network, SweepFigures* figures) {
   const double min_rcond = options_.min_reciprocal_condition;
   IntrinsicsJacobian dk;
   for (const GroupBlock& g : groups_) {
@@ -330,14 +406,15 @@ void SeparateAdjuster::AdjustGroups(Network* network, SweepFigures* figures) {
     BlockVector b = BlockVector::Zero(g.n);
     for (int m = g.cameras_begin; m < g.cameras_end; ++m) {
       const int j = group_cameras_[m];
-      const Camera& cam = network->cameras[j];
       for (int k = camera_obs_begin_[j]; k < camera_obs_begin_[j + 1]; ++k) {
         const int o = camera_obs_[k];
-        const Observation& obs = network->observations[o];
-        if (!solution_.observations[o].used || point_skip_[obs.point]) continue;
-        const Eigen::Vector3d xc = cam.cam_from_world * network->points[obs.point].xyz;
+        if (!solution_.observations[o].used ||
+            packed_.PointFlagged(network.observations[o].point)) {
+          continue;
+        }
+        Eigen::Vector3d xc;
         Eigen::Vector2d r;
-        if (!ObservationResidual(cam.intrinsics, xc, obs.uv, &r, nullptr, &dk)) continue;
+        if (!Residual(network, o, &xc, &r, nullptr, &dk)) continue;
         Eigen::Matrix<double, 2, Eigen::Dynamic, 0, 2, kMaxBlock> jac(2, g.n);
         for (int q = 0; q < g.n; ++q) jac.col(q) = dk.col(g.intrinsics[q]);
         const Eigen::Matrix<double, 2, Eigen::Dynamic, 0, 2, kMaxBlock> wj =
@@ -353,78 +430,73 @@ void SeparateAdjuster::AdjustGroups(Network* network, SweepFigures* figures) {
       continue;
     }
     for (int m = g.cameras_begin; m < g.cameras_end; ++m) {
-      Camera& cam = network->cameras[group_cameras_[m]];
-      for (int q = 0; q < g.n; ++q) cam.intrinsics[g.intrinsics[q]] += delta[q];
+      const int j = group_cameras_[m];
+      for (int q = 0; q < g.n; ++q) intrinsics_[j][g.intrinsics[q]] += delta[q];
+      RefreshCamera(j);
     }
   }
 }
 
-SeparateAdjuster::SweepFigures SeparateAdjuster::Sweep(Network* network) {
-  SweepFigures figures;
-  IntersectPoints(network, &figures);
-  ResectCameras(network, &figures);
-  AdjustGroups(network, &figures);
-  return figures;
-}
-
 // --- Similarity correction ---------------------------------------------------
 
-bool SeparateAdjuster::SimilarityCorrection(Network* network, SweepFigures* figures) {
+bool SeparateAdjuster::SimilarityCorrection(const Network& network, SweepFigures* figures) {
   if (free_network_) return false;
   // Centre of the similarity: the centroid of the points, for conditioning.
   Eigen::Vector3d centre = Eigen::Vector3d::Zero();
-  for (const Point& p : network->points) centre += p.xyz;
+  for (int i = 0; i < n_points_; ++i) centre += packed_.PointXyz(i);
   centre /= std::max(n_points_, 1);
 
-  // d S(X) / d (dT, dw, dlambda) = [I, -[X - c]_x, X - c].
-  const auto h = [&](const Eigen::Vector3d& x) {
+  // d S(X) / d (dT, dw, dlambda) = [I, -[X - c]_x, X - c]; `moving` keeps
+  // the rows of the coordinates S moves, `fixed_part` the others.
+  const auto h = [&](int i, Matrix67* moving, Matrix67* fixed_part) {
+    const Eigen::Vector3d d = packed_.PointXyz(i) - centre;
     Matrix67 m;
-    const Eigen::Vector3d d = x - centre;
     m.leftCols<3>().setIdentity();
     m.block<3, 3>(0, 3) = -Skew(d);
     m.col(6) = d;
-    return m;
+    *moving = m;
+    *fixed_part = m;
+    const unsigned mask = similarity_mask_[i];
+    for (int a = 0; a < 3; ++a) {
+      if (mask & (1u << a)) {
+        fixed_part->row(a).setZero();
+      } else {
+        moving->row(a).setZero();
+      }
+    }
   };
   Matrix7 n = Matrix7::Zero();
   Vector7 b = Vector7::Zero();
-  for (int i = 0; i < n_points_; ++i) {
-    const Point& point = network->points[i];
-    const unsigned mask = similarity_mask_[i];
-    const Matrix67 hx = h(point.xyz);
-    Matrix67 moving = hx, fixed_part = hx;  // P_free H and P_fixed H
+  int last_point = -1;
+  Matrix67 moving, fixed_part;
+  for (const int o : datum_obs_) {
+    if (!solution_.observations[o].used) continue;
+    const Observation& obs = network.observations[o];
+    if (obs.point != last_point) {
+      h(obs.point, &moving, &fixed_part);
+      last_point = obs.point;
+    }
+    // Motion of the point relative to the camera under S.
+    const bool camera_moves = camera_blocks_[obs.camera].pose_adjusted;
+    const Matrix67 rel = camera_moves ? Matrix67(-fixed_part) : moving;
+    Eigen::Vector3d xc;
+    Eigen::Vector2d r;
+    Eigen::Matrix<double, 2, 3> dp;
+    if (!Residual(network, o, &xc, &r, &dp, nullptr)) continue;
+    const Eigen::Matrix<double, 2, 7> j = dp * pose_[obs.camera].rotation * rel;
+    const Eigen::Matrix<double, 2, 7> wj = weight_[o].asDiagonal() * j;
+    n.noalias() += j.transpose() * wj;
+    b.noalias() += wj.transpose() * r;
+  }
+  for (const int i : moving_control_points_) {
+    const Point& point = network.points[i];
+    h(i, &moving, &fixed_part);
+    const Eigen::Vector3d xyz = packed_.PointXyz(i);
     for (int a = 0; a < 3; ++a) {
-      if (mask & (1u << a)) {
-        fixed_part.row(a).setZero();
-      } else {
-        moving.row(a).setZero();
-      }
-    }
-    for (int k = point_obs_begin_[i]; k < point_obs_begin_[i + 1]; ++k) {
-      const int o = point_obs_[k];
-      if (!solution_.observations[o].used) continue;
-      const Observation& obs = network->observations[o];
-      const Camera& cam = network->cameras[obs.camera];
-      // Motion of the point relative to the camera under S.
-      const bool camera_moves = camera_blocks_[obs.camera].pose_adjusted;
-      if (camera_moves && mask == 7u) continue;   // invariant
-      if (!camera_moves && mask == 0u) continue;  // nothing moves
-      const Matrix67 rel = camera_moves ? Matrix67(-fixed_part) : moving;
-      const Eigen::Vector3d xc = cam.cam_from_world * point.xyz;
-      Eigen::Vector2d r;
-      Eigen::Matrix<double, 2, 3> dp;
-      if (!ObservationResidual(cam.intrinsics, xc, obs.uv, &r, &dp, nullptr)) continue;
-      const Eigen::Matrix<double, 2, 7> j = dp * cam.cam_from_world.rotation * rel;
-      const Eigen::Matrix<double, 2, 7> wj = weight_[o].asDiagonal() * j;
-      n.noalias() += j.transpose() * wj;
-      b.noalias() += wj.transpose() * r;
-    }
-    if (point.is_control && mask != 0) {
-      for (int a = 0; a < 3; ++a) {
-        if (point.control.IsFixed(a)) continue;
-        const double w = 1.0 / (point.control.sigma[a] * point.control.sigma[a]);
-        n.noalias() += w * moving.row(a).transpose() * moving.row(a);
-        b.noalias() += w * (point.xyz[a] - point.control.xyz[a]) * moving.row(a).transpose();
-      }
+      if (point.control.IsFixed(a)) continue;
+      const double w = 1.0 / (point.control.sigma[a] * point.control.sigma[a]);
+      n.noalias() += w * moving.row(a).transpose() * moving.row(a);
+      b.noalias() += w * (xyz[a] - point.control.xyz[a]) * moving.row(a).transpose();
     }
   }
   // Pseudo-inverse of the Jacobi-scaled system: a datum that leaves some
@@ -443,106 +515,83 @@ bool SeparateAdjuster::SimilarityCorrection(Network* network, SweepFigures* figu
 
   Similarity3 sim;
   sim.scale = 1.0 + s[6];
-  sim.rotation = RotationFromVector(s.segment<3>(3));
+  sim.rotation = RotationFromCorrection(s.segment<3>(3));
   sim.translation = centre + s.head<3>() - sim.scale * (sim.rotation * centre);
   for (int i = 0; i < n_points_; ++i) {
     const unsigned mask = similarity_mask_[i];
     if (mask == 0) continue;
-    Point& p = network->points[i];
-    const Eigen::Vector3d moved = sim * p.xyz;
+    const Eigen::Vector3d xyz = packed_.PointXyz(i);
+    const Eigen::Vector3d moved = sim * xyz;
     for (int a = 0; a < 3; ++a) {
       if (!(mask & (1u << a))) continue;
-      figures->max_correction = std::max(figures->max_correction, std::abs(moved[a] - p.xyz[a]));
-      p.xyz[a] = moved[a];
+      figures->max_correction = std::max(figures->max_correction, std::abs(moved[a] - xyz[a]));
+      packed_.SetPointCoordinate(i, a, moved[a]);
     }
   }
   for (int j = 0; j < n_cameras_; ++j) {
     if (!camera_blocks_[j].pose_adjusted) continue;
-    Camera& cam = network->cameras[j];
-    cam.cam_from_world = TransformCamFromWorld(cam.cam_from_world, sim);
+    pose_[j] = TransformCamFromWorld(pose_[j], sim);
+    RefreshCamera(j);
   }
   return true;
 }
 
-// --- phi ------------------------------------------------------------------------
-
-double SeparateAdjuster::Phi(const Network& network) const {
-  double phi = 0;
-  for (int o = 0; o < n_observations_; ++o) {
-    if (!solution_.observations[o].used) continue;
-    const Observation& obs = network.observations[o];
-    const Camera& cam = network.cameras[obs.camera];
-    Eigen::Vector2d r;
-    if (!ObservationResidual(cam.intrinsics, cam.cam_from_world * network.points[obs.point].xyz,
-                             obs.uv, &r, nullptr, nullptr)) {
-      return std::numeric_limits<double>::infinity();
-    }
-    phi += r.cwiseAbs2().dot(weight_[o]);
-  }
-  for (const Point& p : network.points) {
-    if (!p.is_control) continue;
-    for (int a = 0; a < 3; ++a) {
-      if (p.control.IsFixed(a)) continue;
-      const double d = (p.xyz[a] - p.control.xyz[a]) / p.control.sigma[a];
-      phi += d * d;
-    }
-  }
-  return phi;
-}
-
 // --- Anderson acceleration ---------------------------------------------------
 
-void SeparateAdjuster::PackState(const Network& network, Eigen::VectorXd* x) const {
-  for (int i = 0; i < n_points_; ++i) x->segment<3>(3 * i) = network.points[i].xyz;
+void SeparateAdjuster::PackState(Eigen::VectorXd* x) const {
+  for (int i = 0; i < n_points_; ++i) x->segment<3>(3 * i) = packed_.PointXyz(i);
   for (int j = 0; j < n_cameras_; ++j) {
     const CameraBlock& b = camera_blocks_[j];
-    const Camera& cam = network.cameras[j];
     x->segment<3>(b.state_offset) =
-        VectorFromRotation(cam.cam_from_world.rotation * reference_rotation_[j].transpose());
-    x->segment<3>(b.state_offset + 3) = cam.cam_from_world.translation;
-    for (int q = 0; q < b.n_own; ++q) (*x)[b.state_offset + 6 + q] = cam.intrinsics[b.own[q]];
+        VectorFromCorrection(pose_[j].rotation * reference_rotation_[j].transpose());
+    x->segment<3>(b.state_offset + 3) = pose_[j].translation;
+    for (int q = 0; q < b.n_own; ++q) (*x)[b.state_offset + 6 + q] = intrinsics_[j][b.own[q]];
   }
   for (const GroupBlock& g : groups_) {
-    const Camera& cam = network.cameras[group_cameras_[g.cameras_begin]];
-    for (int q = 0; q < g.n; ++q) (*x)[g.state_offset + q] = cam.intrinsics[g.intrinsics[q]];
+    const Intrinsics& in = intrinsics_[group_cameras_[g.cameras_begin]];
+    for (int q = 0; q < g.n; ++q) (*x)[g.state_offset + q] = in[g.intrinsics[q]];
   }
 }
 
-void SeparateAdjuster::UnpackState(const Eigen::VectorXd& x, Network* network) const {
+void SeparateAdjuster::UnpackState(const Eigen::VectorXd& x) {
   for (int i = 0; i < n_points_; ++i) {
     const unsigned mask = point_adjusted_mask_[i];
     for (int a = 0; a < 3; ++a) {
-      if (mask & (1u << a)) network->points[i].xyz[a] = x[3 * i + a];
+      if (mask & (1u << a)) packed_.SetPointCoordinate(i, a, x[3 * i + a]);
     }
   }
   for (int j = 0; j < n_cameras_; ++j) {
     const CameraBlock& b = camera_blocks_[j];
-    Camera& cam = network->cameras[j];
     if (b.pose_adjusted) {
-      cam.cam_from_world.rotation =
-          RotationFromVector(x.segment<3>(b.state_offset)) * reference_rotation_[j];
-      cam.cam_from_world.translation = x.segment<3>(b.state_offset + 3);
+      pose_[j].rotation =
+          RotationFromCorrection(x.segment<3>(b.state_offset)) * reference_rotation_[j];
+      pose_[j].translation = x.segment<3>(b.state_offset + 3);
     }
-    for (int q = 0; q < b.n_own; ++q) cam.intrinsics[b.own[q]] = x[b.state_offset + 6 + q];
+    for (int q = 0; q < b.n_own; ++q) intrinsics_[j][b.own[q]] = x[b.state_offset + 6 + q];
   }
   for (const GroupBlock& g : groups_) {
     for (int m = g.cameras_begin; m < g.cameras_end; ++m) {
-      Camera& cam = network->cameras[group_cameras_[m]];
-      for (int q = 0; q < g.n; ++q) cam.intrinsics[g.intrinsics[q]] = x[g.state_offset + q];
+      Intrinsics& in = intrinsics_[group_cameras_[m]];
+      for (int q = 0; q < g.n; ++q) in[g.intrinsics[q]] = x[g.state_offset + q];
     }
   }
+  for (int j = 0; j < n_cameras_; ++j) RefreshCamera(j);
 }
 
-void SeparateAdjuster::ResetAnderson(const Network& network) {
+void SeparateAdjuster::ResetAnderson() {
   history_ = 0;
   history_head_ = 0;
-  for (int j = 0; j < n_cameras_; ++j) {
-    reference_rotation_[j] = network.cameras[j].cam_from_world.rotation;
-  }
+  for (int j = 0; j < n_cameras_; ++j) reference_rotation_[j] = pose_[j].rotation;
 }
 
 bool SeparateAdjuster::AndersonExtrapolate(const Eigen::VectorXd& x, const Eigen::VectorXd& g,
                                            Eigen::VectorXd* next) {
+  // The points' part of the metric comes from the intersection of this
+  // sweep (the pass that staged it).
+  for (int i = 0; i < n_points_; ++i) {
+    if (point_adjusted_mask_[i] == 0) continue;
+    for (int a = 0; a < 3; ++a) metric_[3 * i + a] = packed_.PointMetric(i, a);
+  }
   const int depth = options_.anderson_depth;
   const int slots = depth + 1;
   // Store f = g - x and g in the ring buffer.
@@ -561,9 +610,13 @@ bool SeparateAdjuster::AndersonExtrapolate(const Eigen::VectorXd& x, const Eigen
   for (int q = 0; q < m; ++q) {
     df_.col(q) = metric_.cwiseProduct(f_hist_.col(col(q)) - f_hist_.col(col(q + 1)));
   }
-  const auto df = df_.leftCols(m);
-  gram.noalias() = df.transpose() * df;
-  rhs.noalias() = df.transpose() * metric_.cwiseProduct(f_hist_.col(newest));
+  // Dot products one by one: Eigen's matrix products would allocate
+  // temporaries here (next is the scratch vector until it is set below).
+  next->noalias() = metric_.cwiseProduct(f_hist_.col(newest));
+  for (int p = 0; p < m; ++p) {
+    for (int q = p; q < m; ++q) gram(p, q) = gram(q, p) = df_.col(p).dot(df_.col(q));
+    rhs[p] = df_.col(p).dot(*next);
+  }
   const double reg = 1e-12 * std::max(gram.trace(), std::numeric_limits<double>::min());
   gram.diagonal().array() += reg;
   Eigen::LDLT<decltype(gram)> ldlt(gram);
@@ -578,14 +631,18 @@ bool SeparateAdjuster::AndersonExtrapolate(const Eigen::VectorXd& x, const Eigen
 
 // --- Driver ----------------------------------------------------------------------
 
-void SeparateAdjuster::RunIterations(Network* network) {
+// The iteration of the straightforward implementation,
+//   phi = Phi(x); loop { budget?; sweep; [similarity; Anderson]; phi_new = Phi }
+// with every "Phi" replaced by the pass that also stages the next sweep's
+// intersection (sweep_kernel.h): a sweep = Commit + resection + groups.
+void SeparateAdjuster::RunIterations(const Network& network) {
   Summary& summary = solution_.summary;
   const auto start = Clock::now();
   const bool accelerated = options_.method == Method::kAccelerated;
   const bool anderson = accelerated && options_.anderson_depth > 0;
-  double phi = Phi(*network);
+  double phi = Pass(false).phi;
   if (summary.history.empty()) summary.initial_phi = phi;
-  if (anderson) ResetAnderson(*network);
+  if (anderson) ResetAnderson();
   double last_iteration_us = 0;
   summary.termination = Termination::kIterationBudget;
   summary.converged = false;
@@ -596,19 +653,26 @@ void SeparateAdjuster::RunIterations(Network* network) {
       summary.termination = Termination::kTimeBudget;
       break;
     }
-    if (anderson) PackState(*network, &x_);
-    SweepFigures figures = Sweep(network);
+    if (anderson) PackState(&x_);
+    SweepFigures figures;
+    figures.max_correction = pass_.max_correction;
+    packed_.Commit();
+    ResectCameras(network, &figures);
+    AdjustGroups(network, &figures);
     if (accelerated && options_.similarity_correction) SimilarityCorrection(network, &figures);
     double phi_new;
+    // After the last allowed iteration nothing is staged: the pass only
+    // evaluates.
+    const bool last = it == options_.max_iterations;
     if (anderson) {
-      PackState(*network, &g_);
+      PackState(&g_);
       if (AndersonExtrapolate(x_, g_, &next_)) {
-        UnpackState(next_, network);
-        phi_new = Phi(*network);
+        UnpackState(next_);
+        phi_new = Pass(last).phi;
         if (!(phi_new <= phi)) {  // rose (or not finite): plain step, fresh history
-          UnpackState(g_, network);
-          phi_new = Phi(*network);
-          ResetAnderson(*network);
+          UnpackState(g_);
+          phi_new = Pass(last).phi;  // the one extra pass (see the header)
+          ResetAnderson();
         } else {
           double moved = 0;
           for (int i = 0; i < n_points_; ++i) {
@@ -618,10 +682,10 @@ void SeparateAdjuster::RunIterations(Network* network) {
           figures.max_correction = std::max(figures.max_correction, moved);
         }
       } else {
-        phi_new = Phi(*network);
+        phi_new = Pass(last).phi;
       }
     } else {
-      phi_new = Phi(*network);
+      phi_new = Pass(last).phi;
     }
     ++summary.iterations;
     if (summary.history.size() < summary.history.capacity()) {
@@ -646,14 +710,41 @@ void SeparateAdjuster::RunIterations(Network* network) {
   summary.time_us += Micros(start, Clock::now());
 }
 
-int SeparateAdjuster::FlagOutliers(const Network& network) {
-  const double sigma0 = solution_.summary.sigma0;
+double SeparateAdjuster::FinalPhi(const Network& network) {
+  // As ComputePhi, from the scaled residuals r / sigma that the last pass
+  // kept at the final state (sigma_px is part of the structure).
+  double phi = 0;
+  for (int o = 0; o < n_observations_; ++o) {
+    ObservationSolution& s = solution_.observations[o];
+    if (!s.used) continue;
+    if (!packed_.ObservationInFront(o)) {
+      phi = std::numeric_limits<double>::infinity();
+      continue;
+    }
+    const Eigen::Vector2d scaled = packed_.ObservationScaledResidual(o);
+    s.residual_px = scaled.cwiseProduct(network.observations[o].sigma_px);
+    phi += scaled.squaredNorm();
+  }
+  for (const int i : control_points_) {
+    const Point& p = network.points[i];
+    const Eigen::Vector3d xyz = packed_.PointXyz(i);
+    for (int a = 0; a < 3; ++a) {
+      if (p.control.IsFixed(a)) continue;
+      const double d = (xyz[a] - p.control.xyz[a]) / p.control.sigma[a];
+      phi += d * d;
+    }
+  }
+  return phi;
+}
+
+int SeparateAdjuster::FlagOutliers() {
+  // |r_i| / (sigma_i sigma0), with r / sigma from the last pass.
+  const double inverse_sigma0 = 1.0 / std::max(solution_.summary.sigma0, 1e-300);
   int flagged = 0;
   for (int o = 0; o < n_observations_; ++o) {
     ObservationSolution& s = solution_.observations[o];
     if (!s.used) continue;
-    const Eigen::Vector2d normalised =
-        s.residual_px.cwiseQuotient(network.observations[o].sigma_px) / std::max(sigma0, 1e-300);
+    const Eigen::Vector2d normalised = packed_.ObservationScaledResidual(o) * inverse_sigma0;
     s.outlier = normalised.cwiseAbs().maxCoeff() > options_.outlier_threshold;
     flagged += s.outlier ? 1 : 0;
   }
@@ -662,40 +753,16 @@ int SeparateAdjuster::FlagOutliers(const Network& network) {
 
 void SeparateAdjuster::ComputeCovariances(const Network& network) {
   const double s2 = solution_.summary.sigma0 * solution_.summary.sigma0;
+  packed_.InvertPointNormals();
   for (int i = 0; i < n_points_; ++i) {
     PointSolution& ps = solution_.points[i];
     ps.covariance.setZero();
     const unsigned mask = point_adjusted_mask_[i];
     if (mask == 0 || ps.flagged) continue;
-    const Point& point = network.points[i];
-    Eigen::Matrix3d u = Eigen::Matrix3d::Zero();
-    for (int k = point_obs_begin_[i]; k < point_obs_begin_[i + 1]; ++k) {
-      const int o = point_obs_[k];
-      if (!solution_.observations[o].used) continue;
-      const Observation& obs = network.observations[o];
-      const Camera& cam = network.cameras[obs.camera];
-      Eigen::Vector2d r;
-      Eigen::Matrix<double, 2, 3> dp;
-      if (!ObservationResidual(cam.intrinsics, cam.cam_from_world * point.xyz, obs.uv, &r, &dp,
-                               nullptr)) {
-        continue;
-      }
-      const Eigen::Matrix<double, 2, 3> a = dp * cam.cam_from_world.rotation;
-      u.noalias() += a.transpose() * weight_[o].asDiagonal() * a;
-    }
-    if (point.is_control) {
-      for (int a = 0; a < 3; ++a) {
-        if (!point.control.IsFixed(a))
-          u(a, a) += 1.0 / (point.control.sigma[a] * point.control.sigma[a]);
-      }
-    }
-    for (int a = 0; a < 3; ++a) {
-      if (mask & (1u << a)) continue;
-      u.row(a).setZero();
-      u.col(a).setZero();
-      u(a, a) = 1.0;
-    }
-    Eigen::Matrix3d q = InverseBlock(u);
+    // U at the final state, with the control and fixed-coordinate terms,
+    // from the last pass, inverted lane-parallel.
+    Eigen::Matrix3d q;
+    if (!packed_.PointNormalInverse(i, &q)) q = InverseBlock(packed_.PointNormal(i));
     for (int a = 0; a < 3; ++a) {
       if (mask & (1u << a)) continue;
       q.row(a).setZero();
@@ -703,28 +770,41 @@ void SeparateAdjuster::ComputeCovariances(const Network& network) {
     }
     ps.covariance = s2 * q;
   }
+  packed_.AccumulateCameraSystems(params_);
   for (int j = 0; j < n_cameras_; ++j) {
     CameraSolution& cs = solution_.cameras[j];
     cs.sigma_center.setZero();
     cs.sigma_omega_phi_kappa_rad.setZero();
     cs.sigma_intrinsics.fill(0.0);
     const CameraBlock& block = camera_blocks_[j];
-    const Camera& cam = network.cameras[j];
     const int pose = block.pose_adjusted ? 6 : 0;
     // The camera's full block: pose, own and shared interior parameters.
     int shared = block.group >= 0 ? groups_[block.group].n : 0;
     const int size = pose + block.n_own + shared;
     if (size == 0 || cs.flagged) continue;
+    if (block.accumulated() && shared == 0) {
+      Matrix6 v, q;
+      Vector6 b, probe = Vector6::Zero(), dummy;
+      packed_.CameraSystem(j, &v, &b);
+      if (!SolvePoseBlock(v, probe, options_.min_reciprocal_condition, &dummy)) {
+        cs.flagged = true;
+        continue;
+      }
+      if (!sweep::InverseBlockFast<6>(v, &q)) q = InverseBlock(v);
+      PoseSigmas(pose_[j], s2 * q, &cs.sigma_center, &cs.sigma_omega_phi_kappa_rad);
+      continue;
+    }
     BlockMatrix v = BlockMatrix::Zero(size, size);
     IntrinsicsJacobian dk;
     for (int k = camera_obs_begin_[j]; k < camera_obs_begin_[j + 1]; ++k) {
       const int o = camera_obs_[k];
-      const Observation& obs = network.observations[o];
-      if (!solution_.observations[o].used || point_skip_[obs.point]) continue;
-      const Eigen::Vector3d xc = cam.cam_from_world * network.points[obs.point].xyz;
+      if (!solution_.observations[o].used || packed_.PointFlagged(network.observations[o].point)) {
+        continue;
+      }
+      Eigen::Vector3d xc;
       Eigen::Vector2d r;
       Eigen::Matrix<double, 2, 3> dp;
-      if (!ObservationResidual(cam.intrinsics, xc, obs.uv, &r, &dp, &dk)) continue;
+      if (!Residual(network, o, &xc, &r, &dp, &dk)) continue;
       Eigen::Matrix<double, 2, Eigen::Dynamic, 0, 2, kMaxBlock> jac(2, size);
       if (pose) {
         jac.leftCols<3>() = -dp * Skew(xc);
@@ -743,7 +823,7 @@ void SeparateAdjuster::ComputeCovariances(const Network& network) {
     }
     const BlockMatrix q = s2 * InverseBlock(v);
     if (pose) {
-      PoseSigmas(cam.cam_from_world, q.topLeftCorner<6, 6>(), &cs.sigma_center,
+      PoseSigmas(pose_[j], q.topLeftCorner<6, 6>(), &cs.sigma_center,
                  &cs.sigma_omega_phi_kappa_rad);
     }
     for (int p = 0; p < block.n_own; ++p) {
@@ -767,25 +847,39 @@ const Solution& SeparateAdjuster::Solve(Network* network) {
   for (ObservationSolution& o : solution_.observations) o = ObservationSolution{};
   for (PointSolution& p : solution_.points) p = PointSolution{};
   for (CameraSolution& c : solution_.cameras) c = CameraSolution{};
-  std::fill(point_skip_.begin(), point_skip_.end(), 0);
+  LoadValues(*network);
 
+  int used = n_observations_;
   for (int round = 0;; ++round) {
-    RunIterations(network);
+    RunIterations(*network);
     // Residuals and sigma0 at the solution.
-    const double phi = ComputePhi(*network, &solution_.observations);
+    const double phi = FinalPhi(*network);
     summary.phi = phi;
-    summary.redundancy = Redundancy(*network, solution_.observations);
+    // Redundancy (as Redundancy()): 2 per used observation, 1 per weighted
+    // control coordinate, minus the parameters, plus 7 for a free network.
+    summary.redundancy = 2 * used + weighted_control_ - parameter_count_ + (free_network_ ? 7 : 0);
     summary.sigma0 = summary.redundancy > 0 ? std::sqrt(phi / summary.redundancy) : 0.0;
-    summary.outliers = FlagOutliers(*network);
+    summary.outliers = FlagOutliers();
     if (!options_.drop_outliers || summary.outliers == 0 || round >= options_.max_outlier_rounds) {
       break;
     }
-    for (ObservationSolution& o : solution_.observations) {
-      if (o.outlier) o.used = false;
+    for (int o = 0; o < n_observations_; ++o) {
+      ObservationSolution& os = solution_.observations[o];
+      if (!os.outlier || !os.used) continue;  // flags of earlier rounds stay
+      os.used = false;
+      packed_.SetUnused(o);
+      --used;
     }
   }
+  StoreValues(network);
   summary.points_flagged = 0;
-  for (const PointSolution& p : solution_.points) summary.points_flagged += p.flagged ? 1 : 0;
+  for (int i = 0; i < n_points_; ++i) {
+    PointSolution& p = solution_.points[i];
+    if (point_adjusted_mask_[i] == 0) continue;  // never intersected
+    p.flagged = packed_.PointFlagged(i);
+    p.rays = packed_.PointRays(i);
+    summary.points_flagged += p.flagged ? 1 : 0;
+  }
   if (options_.compute_covariance) ComputeCovariances(*network);
   summary.cameras_flagged = 0;
   for (const CameraSolution& c : solution_.cameras) summary.cameras_flagged += c.flagged ? 1 : 0;

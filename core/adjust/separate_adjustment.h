@@ -65,13 +65,39 @@
 // most for points seen by few cameras and for weak datums; use the bundle
 // adjustment where the full covariance matters.
 //
+// Implementation (sweep_kernel.h has the details and the reasons). Prepare()
+// packs the observations point-major into SIMD groups of points (one point
+// per lane, slots of one camera per group so camera parameters are
+// broadcast) with weights and per-camera compact parameters; the used flag
+// is a lane mask of the packed slots, so outlier removal clears bits and
+// never re-allocates. One sweep is then a single pass over the packed
+// observations: each point's residuals and 3x3 system at its current
+// value, its closed-form solve, and at once its resection terms into the
+// 6x6 systems of the pose-only cameras (a camera does not change during the
+// intersection, a point is final once solved), followed by one 6x6 solve
+// per camera; cameras with interior unknowns and the intrinsics groups take
+// a generic path over the same packed state. The residuals that the pass
+// computes first are those of the state it starts from, so the pass that
+// begins sweep k+1 also yields phi(x_k): the driver runs the pass right
+// after sweep k, takes phi from it, and keeps the half-done sweep k+1
+// (points written to a second buffer) only if it goes on. So phi costs no
+// pass of its own in the plain method. The accelerated method runs the pass
+// at the Anderson candidate (its phi decides the safeguard, and it is the
+// next sweep's start when accepted); when the safeguard rejects the
+// candidate, a second pass from the plain mapped state is run: the one
+// extra residual pass the method needs, exactly where the straightforward
+// implementation evaluates phi twice. The reported phi, history,
+// convergence test and time budget (checked before each iteration, as
+// before) keep their meaning; the residuals, point covariances and the
+// final phi come from the last pass, at the final state. Results agree
+// with the straightforward implementation (kept as the test's reference)
+// to rounding.
+//
 // Real-time use: construct once, Prepare() for a network structure (it
 // allocates), then Solve() as often as needed — with the previous frame's
 // solution in the network as the warm start. Solve() allocates no heap
-// memory as long as the structure fits the capacity Prepare() reserved
-// (Prepare() again when it changes; within capacity that, too, does not
-// allocate). Single-threaded; an adjuster must not be shared between
-// threads.
+// memory (Prepare() again when the structure changes; Prepare() allocates).
+// Single-threaded; an adjuster must not be shared between threads.
 #pragma once
 
 #include <Eigen/Core>
@@ -80,6 +106,7 @@
 
 #include "core/adjust/adjustment.h"
 #include "core/adjust/summary.h"
+#include "core/adjust/sweep_kernel.h"
 #include "core/common/result.h"
 #include "core/network/network.h"
 
@@ -95,9 +122,10 @@ class SeparateAdjuster {
   const AdjustmentOptions& options() const { return options_; }
 
   // Builds the observation index of `network`'s structure (which cameras see
-  // which points, groups, unknowns) and sizes all workspaces. Values
-  // (poses, coordinates, uv) may change freely between Prepare and Solve;
-  // the structure may not.
+  // which points, groups, unknowns, the observations' sigma_px) and sizes
+  // all workspaces. Values (poses, coordinates, intrinsics, uv, control
+  // values) may change freely between Prepare and Solve; the structure may
+  // not.
   Status Prepare(const Network& network);
 
   // Adjusts `network` in place from its current values. The returned
@@ -113,6 +141,8 @@ class SeparateAdjuster {
     int group = -1;        // index into groups_, -1: no shared unknowns
     int state_offset = 0;  // Anderson state: pose (6), then own intrinsics
     int size() const { return (pose_adjusted ? 6 : 0) + n_own; }
+    // Pose-only block: its 6x6 system is accumulated by the pass.
+    bool accumulated() const { return pose_adjusted && n_own == 0; }
   };
   struct GroupBlock {
     int n = 0;
@@ -125,23 +155,36 @@ class SeparateAdjuster {
     bool numerical_failure = false;
   };
 
-  // One sweep of the plain alternation; returns the largest correction.
-  SweepFigures Sweep(Network* network);
-  void IntersectPoints(Network* network, SweepFigures* figures);
-  void ResectCameras(Network* network, SweepFigures* figures);
-  void AdjustGroups(Network* network, SweepFigures* figures);
+  // Values of the network <-> the packed state used during a solve.
+  void LoadValues(const Network& network);
+  void StoreValues(Network* network) const;
+  void RefreshCamera(int camera);
+  // The fused pass (sweep_kernel.h) from the current state: returns phi of
+  // the current state and stages the next sweep (not its resection systems
+  // when `last`: the caller stops after it).
+  sweep::PassResult Pass(bool last);
+  // Applies a block solution (pose (dw, dt) when adjusted, then own
+  // intrinsics) to camera j.
+  void UpdateCamera(int j, const double* delta, SweepFigures* figures);
+  // The rest of a sweep once the staged intersection is committed.
+  void ResectCameras(const Network& network, SweepFigures* figures);
+  void AdjustGroups(const Network& network, SweepFigures* figures);
+  // Residual of observation o at the packed state (generic path).
+  bool Residual(const Network& network, int o, Eigen::Vector3d* point_in_cam, Eigen::Vector2d* r,
+                Eigen::Matrix<double, 2, 3>* dp, IntrinsicsJacobian* dk) const;
   // The accelerated method's similarity correction; returns false when the
   // datum is free (nothing to correct).
-  bool SimilarityCorrection(Network* network, SweepFigures* figures);
-  double Phi(const Network& network) const;
-  void RunIterations(Network* network);
+  bool SimilarityCorrection(const Network& network, SweepFigures* figures);
+  void RunIterations(const Network& network);
+  // phi and the residuals at the final state (as ComputePhi).
+  double FinalPhi(const Network& network);
   void ComputeCovariances(const Network& network);
-  int FlagOutliers(const Network& network);
+  int FlagOutliers();
 
   // Anderson state: packing of the unknowns into one vector.
-  void PackState(const Network& network, Eigen::VectorXd* x) const;
-  void UnpackState(const Eigen::VectorXd& x, Network* network) const;
-  void ResetAnderson(const Network& network);
+  void PackState(Eigen::VectorXd* x) const;
+  void UnpackState(const Eigen::VectorXd& x);
+  void ResetAnderson();
   bool AndersonExtrapolate(const Eigen::VectorXd& x, const Eigen::VectorXd& g,
                            Eigen::VectorXd* next);
 
@@ -153,8 +196,9 @@ class SeparateAdjuster {
   int n_points_ = 0;
   int n_observations_ = 0;
   bool free_network_ = false;
-  std::vector<int> point_obs_begin_;  // CSR: observations of point i
-  std::vector<int> point_obs_;
+  int parameter_count_ = 0;
+  int weighted_control_ = 0;           // weighted control coordinates
+  std::vector<int> control_points_;    // indices of the control points
   std::vector<int> camera_obs_begin_;  // CSR: observations of camera j
   std::vector<int> camera_obs_;
   std::vector<Eigen::Vector2d> weight_;  // 1 / sigma^2 per observation
@@ -162,8 +206,18 @@ class SeparateAdjuster {
   std::vector<GroupBlock> groups_;
   std::vector<int> group_cameras_;                  // members of each group, CSR by GroupBlock
   std::vector<unsigned char> point_adjusted_mask_;  // bit a: coordinate a adjusted
-  std::vector<unsigned char> point_skip_;           // flagged: left out of resection
   std::vector<unsigned char> similarity_mask_;      // coordinates the similarity moves
+  // Similarity correction: the observations that are not invariant under a
+  // common similarity (point order), and the weighted control points moved.
+  std::vector<int> datum_obs_;
+  std::vector<int> moving_control_points_;
+
+  // Packed state of a solve.
+  sweep::PackedNetwork packed_;
+  std::vector<Rigid3> pose_;
+  std::vector<Intrinsics> intrinsics_;
+  std::vector<sweep::CameraParams> params_;
+  sweep::PassResult pass_;  // of the last pass
 
   // Anderson workspace.
   int state_size_ = 0;

@@ -7,25 +7,11 @@
 #include <atomic>
 #include <cmath>
 #include <cstdlib>
-#include <new>
+#include <vector>
 
 #include "core/adjust/adjustment.h"
 #include "core/sim/network_sim.h"
-
-// Counts heap allocations of this test program (all threads).
-namespace {
-std::atomic<long> g_allocations{0};
-}
-void* operator new(std::size_t size) {
-  ++g_allocations;
-  if (void* p = std::malloc(size == 0 ? 1 : size)) return p;
-  throw std::bad_alloc();
-}
-void* operator new[](std::size_t size) { return operator new(size); }
-void operator delete(void* p) noexcept { std::free(p); }
-void operator delete[](void* p) noexcept { std::free(p); }
-void operator delete(void* p, std::size_t) noexcept { std::free(p); }
-void operator delete[](void* p, std::size_t) noexcept { std::free(p); }
+#include "tests/support/allocation_counter.h"
 
 namespace sepadj {
 namespace {
@@ -43,6 +29,21 @@ SimulatedNetwork Make(int cameras, int points, SimDatum datum, const char* start
   return std::move(sim).value();
 }
 
+// The counter the allocation tests rely on sees operator new and Eigen's
+// allocator (in the ASan build through the sanitizer's hook).
+TEST(AllocationCounter, SeesNewAndEigenAllocations) {
+  long counted = 0;
+  {
+    test_support::AllocationScope allocations;
+    auto* v = new std::vector<double>(1000, 1.0);
+    Eigen::MatrixXd m = Eigen::MatrixXd::Constant(40, 40, 2.0);
+    counted = allocations.count();
+    EXPECT_EQ((*v)[999] + m(39, 39), 3.0);
+    delete v;
+  }
+  EXPECT_GE(counted, 3);
+}
+
 TEST(SeparateAdjuster, WarmSolvesAllocateNothing) {
   for (Method method : {Method::kSeparate, Method::kAccelerated}) {
     const SimulatedNetwork sim = Make(4, 100, SimDatum::kFixedControl, "warm");
@@ -58,10 +59,9 @@ TEST(SeparateAdjuster, WarmSolvesAllocateNothing) {
         net.observations[o].uv =
             sim.network.observations[o].uv + Eigen::Vector2d(0.01 * frame, -0.02 * frame);
       }
-      const long before = g_allocations.load();
+      test_support::AllocationScope allocations;
       const Solution& s = adjuster.Solve(&net);
-      const long after = g_allocations.load();
-      EXPECT_EQ(after - before, 0) << MethodName(method) << " frame " << frame;
+      EXPECT_EQ(allocations.count(), 0) << MethodName(method) << " frame " << frame;
       EXPECT_TRUE(s.summary.converged);
     }
   }
