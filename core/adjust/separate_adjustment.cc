@@ -198,23 +198,20 @@ Status SeparateAdjuster::Prepare(const Network& network) {
 
   // Similarity correction: the image residual between a moving camera and a
   // point that moves in full is invariant, and nothing moves between a fixed
-  // camera and a point that does not move: only the rest enters its system.
-  datum_obs_.clear();
+  // camera and a point that does not move: only the rest enters its system
+  // (sweep::PackedNetwork::SimilaritySystem).
   moving_control_points_.clear();
   for (int i = 0; i < n_points_; ++i) {
-    const unsigned mask = similarity_mask_[i];
-    for (int k = point_obs_begin[i]; k < point_obs_begin[i + 1]; ++k) {
-      const int o = point_obs[k];
-      const bool camera_moves = camera_blocks_[network.observations[o].camera].pose_adjusted;
-      if (camera_moves && mask == 7u) continue;
-      if (!camera_moves && mask == 0u) continue;
-      datum_obs_.push_back(o);
+    if (network.points[i].is_control && similarity_mask_[i] != 0) {
+      moving_control_points_.push_back(i);
     }
-    if (network.points[i].is_control && mask != 0) moving_control_points_.push_back(i);
   }
+  camera_moves_.resize(n_cameras_);
+  for (int j = 0; j < n_cameras_; ++j) camera_moves_[j] = camera_blocks_[j].pose_adjusted ? 1 : 0;
 
   // Packed layout, camera state.
   packed_.Build(network, point_adjusted_mask_);
+  packed_.SetSimilarityMask(similarity_mask_);
   pose_.resize(n_cameras_);
   intrinsics_.resize(n_cameras_);
   params_.resize(n_cameras_);
@@ -465,29 +462,10 @@ bool SeparateAdjuster::SimilarityCorrection(const Network& network, SweepFigures
       }
     }
   };
-  Matrix7 n = Matrix7::Zero();
-  Vector7 b = Vector7::Zero();
-  int last_point = -1;
+  Matrix7 n;
+  Vector7 b;
+  packed_.SimilaritySystem(params_, camera_moves_, centre, &n, &b);
   Matrix67 moving, fixed_part;
-  for (const int o : datum_obs_) {
-    if (!solution_.observations[o].used) continue;
-    const Observation& obs = network.observations[o];
-    if (obs.point != last_point) {
-      h(obs.point, &moving, &fixed_part);
-      last_point = obs.point;
-    }
-    // Motion of the point relative to the camera under S.
-    const bool camera_moves = camera_blocks_[obs.camera].pose_adjusted;
-    const Matrix67 rel = camera_moves ? Matrix67(-fixed_part) : moving;
-    Eigen::Vector3d xc;
-    Eigen::Vector2d r;
-    Eigen::Matrix<double, 2, 3> dp;
-    if (!Residual(network, o, &xc, &r, &dp, nullptr)) continue;
-    const Eigen::Matrix<double, 2, 7> j = dp * pose_[obs.camera].rotation * rel;
-    const Eigen::Matrix<double, 2, 7> wj = weight_[o].asDiagonal() * j;
-    n.noalias() += j.transpose() * wj;
-    b.noalias() += wj.transpose() * r;
-  }
   for (const int i : moving_control_points_) {
     const Point& point = network.points[i];
     h(i, &moving, &fixed_part);
@@ -505,12 +483,22 @@ bool SeparateAdjuster::SimilarityCorrection(const Network& network, SweepFigures
   if (!(d.maxCoeff() > 0)) return false;
   for (int q = 0; q < 7; ++q) d[q] = d[q] > 0 ? 1.0 / std::sqrt(d[q]) : 0.0;
   const Matrix7 scaled = d.asDiagonal() * n * d.asDiagonal();
-  Eigen::SelfAdjointEigenSolver<Matrix7> eig(scaled);
-  const Vector7 lambda = eig.eigenvalues();
-  const double cutoff = 1e-10 * lambda.maxCoeff();
-  Vector7 coeff = eig.eigenvectors().transpose() * (d.asDiagonal() * b);
-  for (int q = 0; q < 7; ++q) coeff[q] = lambda[q] > cutoff ? coeff[q] / lambda[q] : 0.0;
-  const Vector7 s = -(d.asDiagonal() * (eig.eigenvectors() * coeff));
+  Vector7 s;
+  // A well-posed datum (the usual case): the pivoted LDL^T, whose pivots
+  // bound the eigenvalues; the eigen-decomposition only when they say the
+  // system is near singular. Same solution to rounding, 10x cheaper.
+  const Eigen::LDLT<Matrix7> ldlt(scaled);
+  const Vector7 pivots = ldlt.vectorD();
+  if (ldlt.info() == Eigen::Success && pivots.minCoeff() > 1e-8 * pivots.maxCoeff()) {
+    s = -(d.asDiagonal() * ldlt.solve(d.asDiagonal() * b));
+  } else {
+    Eigen::SelfAdjointEigenSolver<Matrix7> eig(scaled);
+    const Vector7 lambda = eig.eigenvalues();
+    const double cutoff = 1e-10 * lambda.maxCoeff();
+    Vector7 coeff = eig.eigenvectors().transpose() * (d.asDiagonal() * b);
+    for (int q = 0; q < 7; ++q) coeff[q] = lambda[q] > cutoff ? coeff[q] / lambda[q] : 0.0;
+    s = -(d.asDiagonal() * (eig.eigenvectors() * coeff));
+  }
   if (!s.allFinite()) return false;
 
   Similarity3 sim;

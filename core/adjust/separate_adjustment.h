@@ -209,7 +209,7 @@ class SeparateAdjuster {
   std::vector<unsigned char> similarity_mask_;      // coordinates the similarity moves
   // Similarity correction: the observations that are not invariant under a
   // common similarity (point order), and the weighted control points moved.
-  std::vector<int> datum_obs_;
+  std::vector<unsigned char> camera_moves_;  // pose adjusted (similarity correction)
   std::vector<int> moving_control_points_;
 
   // Packed state of a solve.

@@ -1058,6 +1058,100 @@ __attribute__((noinline)) void ResectTwo(const CameraParams& c0, const double* s
 
 }  // namespace
 
+void PackedNetwork::SetSimilarityMask(std::span<const unsigned char> similarity_mask) {
+  similarity_moves_.assign(static_cast<size_t>(n_groups_) * 3, 0);
+  similarity_any_moving_.assign(n_groups_, 0);
+  similarity_any_held_.assign(n_groups_, 0);
+  similarity_acc_.assign(35 * W, 0.0);
+  for (int pos = 0; pos < n_groups_ * W; ++pos) {
+    const int point = point_of_pos_[pos];
+    if (point < 0) continue;
+    const int g = pos / W;
+    const LaneBits bit = LaneBits{1} << (pos % W);
+    const unsigned mask = similarity_mask[point];
+    for (int a = 0; a < 3; ++a) {
+      if (mask & (1u << a)) similarity_moves_[3 * g + a] |= bit;
+    }
+    if (mask != 0) similarity_any_moving_[g] |= bit;
+    if (mask != 7u) similarity_any_held_[g] |= bit;
+  }
+}
+
+void PackedNetwork::SimilaritySystem(std::span<const CameraParams> cameras,
+                                     std::span<const unsigned char> camera_moves,
+                                     const Eigen::Vector3d& centre, Eigen::Matrix<double, 7, 7>* n,
+                                     Eigen::Matrix<double, 7, 1>* b) {
+  double* acc = similarity_acc_.data();
+  std::fill_n(acc, 35 * W, 0.0);
+  alignas(64) double scratch[2 * W];
+  const V zero = Zero(), one = Set(1.0);
+  const V cx = Set(centre.x()), cy = Set(centre.y()), cz = Set(centre.z());
+  for (int g = 0; g < n_groups_; ++g) {
+    const LaneBits any_moving = similarity_any_moving_[g], any_held = similarity_any_held_[g];
+    const Group& group = groups_[g];
+    const double* xyz = xyz_[current_].data() + g * 3 * W;
+    const V x = Load(xyz), y = Load(xyz + W), z = Load(xyz + 2 * W);
+    // f: cameras that do not move (the point's moving coordinates count),
+    // m: cameras that move (its held coordinates count).
+    PointSums f{zero, zero, zero, zero, zero, zero, zero, zero, zero, zero};
+    PointSums m = f;
+    bool any = false;
+    for (int k = group.slots_begin; k < group.slots_end; ++k) {
+      const int j = slot_camera_[k];
+      const bool moves = camera_moves[j] != 0;
+      if ((slot_used_[k] & (moves ? any_held : any_moving)) == 0) continue;
+      Intersect(cameras[j], slot_data_.data() + k * 4 * W, scratch, slot_used_[k], x, y, z,
+                moves ? &m : &f);
+      any = true;
+    }
+    if (!any) continue;
+    const M mv0 = FromBits(similarity_moves_[3 * g]), mv1 = FromBits(similarity_moves_[3 * g + 1]),
+            mv2 = FromBits(similarity_moves_[3 * g + 2]);
+    const M present = FromBits(group.present);
+    const M hd0 = AndNot(present, mv0), hd1 = AndNot(present, mv1), hd2 = AndNot(present, mv2);
+    // U = D f.U D + E m.U E, g = D f.b - E m.b (D: moving rows, E: held).
+    const auto pick = [&](M ma, M mb, M ha, M hb, V fv, V mv) {
+      return Select(ma & mb, fv, zero) + Select(ha & hb, mv, zero);
+    };
+    const V u00 = pick(mv0, mv0, hd0, hd0, f.u00, m.u00);
+    const V u01 = pick(mv0, mv1, hd0, hd1, f.u01, m.u01);
+    const V u02 = pick(mv0, mv2, hd0, hd2, f.u02, m.u02);
+    const V u11 = pick(mv1, mv1, hd1, hd1, f.u11, m.u11);
+    const V u12 = pick(mv1, mv2, hd1, hd2, f.u12, m.u12);
+    const V u22 = pick(mv2, mv2, hd2, hd2, f.u22, m.u22);
+    const V g0 = Select(mv0, f.b0, zero) - Select(hd0, m.b0, zero);
+    const V g1 = Select(mv1, f.b1, zero) - Select(hd1, m.b1, zero);
+    const V g2 = Select(mv2, f.b2, zero) - Select(hd2, m.b2, zero);
+    // H = [I, -[d]_x, d], column by column.
+    const V dx = x - cx, dy = y - cy, dz = z - cz;
+    const V h[7][3] = {{one, zero, zero}, {zero, one, zero}, {zero, zero, one}, {zero, -dz, dy},
+                       {dz, zero, -dx},   {-dy, dx, zero},   {dx, dy, dz}};
+    V uh[7][3];
+    for (int c = 0; c < 7; ++c) {
+      uh[c][0] = Fma(u00, h[c][0], Fma(u01, h[c][1], u02 * h[c][2]));
+      uh[c][1] = Fma(u01, h[c][0], Fma(u11, h[c][1], u12 * h[c][2]));
+      uh[c][2] = Fma(u02, h[c][0], Fma(u12, h[c][1], u22 * h[c][2]));
+    }
+    int e = 0;
+    for (int r = 0; r < 7; ++r) {
+      for (int c = r; c < 7; ++c, ++e) {
+        const V a = Load(acc + e * W);
+        Store(acc + e * W,
+              Fma(h[r][0], uh[c][0], Fma(h[r][1], uh[c][1], Fma(h[r][2], uh[c][2], a))));
+      }
+    }
+    for (int r = 0; r < 7; ++r) {
+      const V a = Load(acc + (28 + r) * W);
+      Store(acc + (28 + r) * W, Fma(h[r][0], g0, Fma(h[r][1], g1, Fma(h[r][2], g2, a))));
+    }
+  }
+  int e = 0;
+  for (int r = 0; r < 7; ++r) {
+    for (int c = r; c < 7; ++c, ++e) (*n)(r, c) = (*n)(c, r) = Sum(Load(acc + e * W));
+  }
+  for (int r = 0; r < 7; ++r) (*b)[r] = Sum(Load(acc + (28 + r) * W));
+}
+
 PassResult PackedNetwork::Pass(std::span<const CameraParams> cameras, const PassOptions& options) {
   const int cur = current_, nxt = current_ ^ 1;
   for (int j = 0; j < n_cameras_; ++j) {

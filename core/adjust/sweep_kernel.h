@@ -228,6 +228,22 @@ class PackedNetwork {
   LaneBits SolveCameraSystems(const int* cameras, int count, double min_reciprocal_condition,
                               double (*delta)[kLanes], double (*diagonal)[kLanes]) const;
 
+  // The similarity correction (separate_adjustment.cc SimilarityCorrection)
+  // at the current points and `cameras`. A common similarity S (dT, dw,
+  // dlambda about `centre`) moves coordinate a of point i when bit a of
+  // similarity_mask[i] (SetSimilarityMask) is set, and every camera with
+  // camera_moves[j]; an observation's scaled residual then changes by
+  // A' H_rel s, A' = d r' / d X_world, H = [I, -[X - centre]_x, X - centre]
+  // with the rows of the coordinates that move relative to its camera. The
+  // sums over the used observations in front of their cameras of
+  // H_rel^T A'^T A' H_rel and H_rel^T A'^T r' (control terms left out: the
+  // caller adds them), per point from two split 3x3 sums (cameras that move
+  // and cameras that do not), lane-parallel. Real-time safe.
+  void SetSimilarityMask(std::span<const unsigned char> similarity_mask);  // allocates
+  void SimilaritySystem(std::span<const CameraParams> cameras,
+                        std::span<const unsigned char> camera_moves, const Eigen::Vector3d& centre,
+                        Eigen::Matrix<double, 7, 7>* n, Eigen::Matrix<double, 7, 1>* b);
+
   // Current point values, by point index.
   Eigen::Vector3d PointXyz(int point) const {
     const int p = pos_of_point_[point];
@@ -304,6 +320,11 @@ class PackedNetwork {
   AlignedVector<double> normal_inverse_;  // the same layout (InvertPointNormals)
   std::vector<LaneBits> inverse_ok_;
   AlignedVector<double> accumulators_;  // per camera: kCameraAccumulators x kLanes
+  // Per group and axis: lanes whose coordinate moves with the similarity
+  // (SetSimilarityMask); per group: lanes with some coordinate that moves /
+  // that does not.
+  std::vector<LaneBits> similarity_moves_, similarity_any_moving_, similarity_any_held_;
+  AlignedVector<double> similarity_acc_;  // 35 x kLanes: 7x7 upper triangle, then b
   std::vector<int> pos_of_point_, point_of_pos_, obs_pos_, obs_point_pos_;
   AlignedVector<double> rays_used_;  // per pos: used observations of the point
   int current_ = 0;
