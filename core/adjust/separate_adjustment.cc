@@ -727,13 +727,15 @@ double SeparateAdjuster::FinalPhi(const Network& network) {
 
 int SeparateAdjuster::FlagOutliers() {
   // |r_i| / (sigma_i sigma0), with r / sigma from the last pass.
-  const double inverse_sigma0 = 1.0 / std::max(solution_.summary.sigma0, 1e-300);
+  // Without redundancy (sigma0 = 0) nothing can be judged: nothing is flagged.
+  const double sigma0 = solution_.summary.sigma0;
+  const double inverse_sigma0 = sigma0 > 0 ? 1.0 / sigma0 : 0.0;
   int flagged = 0;
   for (int o = 0; o < n_observations_; ++o) {
     ObservationSolution& s = solution_.observations[o];
     if (!s.used) continue;
     const Eigen::Vector2d normalised = packed_.ObservationScaledResidual(o) * inverse_sigma0;
-    s.outlier = normalised.cwiseAbs().maxCoeff() > options_.outlier_threshold;
+    s.outlier = sigma0 > 0 && normalised.cwiseAbs().maxCoeff() > options_.outlier_threshold;
     flagged += s.outlier ? 1 : 0;
   }
   return flagged;
@@ -860,6 +862,9 @@ const Solution& SeparateAdjuster::Solve(Network* network) {
     }
   }
   StoreValues(network);
+  // All flagged observations: those dropped in earlier rounds count too.
+  summary.outliers = 0;
+  for (const ObservationSolution& o : solution_.observations) summary.outliers += o.outlier ? 1 : 0;
   summary.points_flagged = 0;
   for (int i = 0; i < n_points_; ++i) {
     PointSolution& p = solution_.points[i];

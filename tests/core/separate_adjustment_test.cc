@@ -169,6 +169,8 @@ TEST(SeparateAdjuster, GrossErrorsAreFlaggedAndDropped) {
   }
   EXPECT_EQ(caught, gross);
   EXPECT_LE(false_alarms, 2);
+  // The summary counts every flagged observation, dropped in any round.
+  EXPECT_EQ(s.summary.outliers, caught + false_alarms);
   EXPECT_NEAR(s.summary.sigma0, 1.0, 0.1) << "after dropping the gross errors";
 }
 
