@@ -43,6 +43,13 @@ struct AdjustmentOptions {
   // The similarity correction holds weighted control points where they are
   // and moves the rest of the network (true), or moves them too (false).
   bool similarity_holds_control = true;
+  // Accelerated method, intrinsics groups: adjust the group's shared
+  // interior parameters together with its cameras' poses (points held;
+  // the poses are eliminated onto the shared block), instead of as a third
+  // block with the poses held, which crawls where principal distance and
+  // principal point are coupled with the poses. Same fixed point. The plain
+  // method always runs the paper's three blocks.
+  bool joint_group_step = true;
   // A point or camera whose normal block has a reciprocal condition number
   // below this is flagged and not updated.
   double min_reciprocal_condition = 1e-12;

@@ -207,6 +207,9 @@ Status SeparateAdjuster::Prepare(const Network& network) {
     }
   }
   camera_moves_.resize(n_cameras_);
+  group_delta0_.resize(n_cameras_);
+  group_ainv_c_.resize(n_cameras_);
+  group_eliminated_.assign(n_cameras_, 0);
   for (int j = 0; j < n_cameras_; ++j) camera_moves_[j] = camera_blocks_[j].pose_adjusted ? 1 : 0;
 
   // Packed layout, camera state.
@@ -398,7 +401,9 @@ void SeparateAdjuster::ResectCameras(const Network& network, SweepFigures* figur
 void SeparateAdjuster::AdjustGroups(const Network& network, SweepFigures* figures) {
   const double min_rcond = options_.min_reciprocal_condition;
   IntrinsicsJacobian dk;
+  const bool joint = options_.method == Method::kAccelerated && options_.joint_group_step;
   for (const GroupBlock& g : groups_) {
+    if (joint && AdjustGroupJointly(network, g, figures)) continue;
     BlockMatrix n = BlockMatrix::Zero(g.n, g.n);
     BlockVector b = BlockVector::Zero(g.n);
     for (int m = g.cameras_begin; m < g.cameras_end; ++m) {
@@ -432,6 +437,83 @@ void SeparateAdjuster::AdjustGroups(const Network& network, SweepFigures* figure
       RefreshCamera(j);
     }
   }
+}
+
+// The group's cameras and its shared interior parameters k together, points
+// held. Per camera j the normal equations of (pose_j, k) are
+// [[A_j, C_j], [C_j^T, B_j]] with gradient (b_j, g_j); the poses are
+// eliminated: (sum_j B_j - C_j^T A_j^-1 C_j) dk = -(sum_j g_j - C_j^T A_j^-1 b_j),
+// then dpose_j = -A_j^-1 (b_j + C_j dk). A camera whose pose block is not
+// solvable (or fixed) is held. Returns false (nothing changed) when the
+// shared block is not solvable either: the caller falls back to the plain
+// third block.
+bool SeparateAdjuster::AdjustGroupJointly(const Network& network, const GroupBlock& g,
+                                          SweepFigures* figures) {
+  const double min_rcond = options_.min_reciprocal_condition;
+  IntrinsicsJacobian dk;
+  BlockMatrix shared_n = BlockMatrix::Zero(g.n, g.n);
+  BlockVector shared_b = BlockVector::Zero(g.n);
+  BlockVector plain_diagonal = BlockVector::Zero(g.n);
+  for (int m = g.cameras_begin; m < g.cameras_end; ++m) {
+    const int j = group_cameras_[m];
+    const CameraBlock& block = camera_blocks_[j];
+    const int pose = block.pose_adjusted && block.n_own == 0 ? 6 : 0;
+    const int size = pose + g.n;
+    if (size > kMaxBlock) return false;
+    BlockMatrix n = BlockMatrix::Zero(size, size);
+    BlockVector b = BlockVector::Zero(size);
+    for (int k = camera_obs_begin_[j]; k < camera_obs_begin_[j + 1]; ++k) {
+      const int o = camera_obs_[k];
+      if (!solution_.observations[o].used || packed_.PointFlagged(network.observations[o].point)) {
+        continue;
+      }
+      Eigen::Vector3d xc;
+      Eigen::Vector2d r;
+      Eigen::Matrix<double, 2, 3> dp;
+      if (!Residual(network, o, &xc, &r, &dp, &dk)) continue;
+      Eigen::Matrix<double, 2, Eigen::Dynamic, 0, 2, kMaxBlock> jac(2, size);
+      if (pose) {
+        jac.leftCols<3>().noalias() = -dp * Skew(xc);
+        jac.middleCols<3>(3) = dp;
+      }
+      for (int q = 0; q < g.n; ++q) jac.col(pose + q) = dk.col(g.intrinsics[q]);
+      const Eigen::Matrix<double, 2, Eigen::Dynamic, 0, 2, kMaxBlock> wj =
+          weight_[o].asDiagonal() * jac;
+      n.noalias() += jac.transpose() * wj;
+      b.noalias() += wj.transpose() * r;
+    }
+    plain_diagonal += n.diagonal().tail(g.n);
+    group_eliminated_[j] = 0;
+    shared_n += n.bottomRightCorner(g.n, g.n);
+    shared_b += b.tail(g.n);
+    if (pose == 0) continue;
+    const Matrix6 a = n.topLeftCorner<6, 6>();
+    const Vector6 bj = b.head<6>();
+    Vector6 delta0;
+    if (!sweep::SolveBlock(a, bj, min_rcond, &delta0)) continue;  // held in this step
+    const Matrix6 a_inverse = sweep::InverseBlock(a);
+    group_delta0_[j] = delta0;
+    group_ainv_c_[j].noalias() = a_inverse * n.topRightCorner(6, g.n);
+    shared_n.noalias() -= n.topRightCorner(6, g.n).transpose() * group_ainv_c_[j];
+    shared_b.noalias() += n.topRightCorner(6, g.n).transpose() * delta0;
+    group_eliminated_[j] = 1;
+  }
+  BlockVector delta;
+  if (!SolveBlock(shared_n, shared_b, min_rcond, &delta)) return false;
+  // The metric of the shared block for Anderson: as the third block's.
+  for (int q = 0; q < g.n; ++q) {
+    metric_[g.state_offset + q] = std::sqrt(std::max(plain_diagonal[q], 0.0));
+  }
+  for (int m = g.cameras_begin; m < g.cameras_end; ++m) {
+    const int j = group_cameras_[m];
+    if (group_eliminated_[j]) {
+      const Vector6 d = group_delta0_[j] - group_ainv_c_[j] * delta;
+      UpdateCamera(j, d.data(), figures);
+    }
+    for (int q = 0; q < g.n; ++q) intrinsics_[j][g.intrinsics[q]] += delta[q];
+    RefreshCamera(j);
+  }
+  return true;
 }
 
 // --- Similarity correction ---------------------------------------------------

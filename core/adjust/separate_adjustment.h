@@ -169,6 +169,7 @@ class SeparateAdjuster {
   // The rest of a sweep once the staged intersection is committed.
   void ResectCameras(const Network& network, SweepFigures* figures);
   void AdjustGroups(const Network& network, SweepFigures* figures);
+  bool AdjustGroupJointly(const Network& network, const GroupBlock& g, SweepFigures* figures);
   // Residual of observation o at the packed state (generic path).
   bool Residual(const Network& network, int o, Eigen::Vector3d* point_in_cam, Eigen::Vector2d* r,
                 Eigen::Matrix<double, 2, 3>* dp, IntrinsicsJacobian* dk) const;
@@ -210,6 +211,14 @@ class SeparateAdjuster {
   // Similarity correction: the observations that are not invariant under a
   // common similarity (point order), and the weighted control points moved.
   std::vector<unsigned char> camera_moves_;  // pose adjusted (similarity correction)
+  // Joint group step (AdjustGroups), per camera: -A^-1 b and A^-1 C of its
+  // pose block A, coupling C with the shared block; whether it was
+  // eliminated.
+  std::vector<Eigen::Matrix<double, Eigen::Dynamic, 1, 0, 6 + kMaxIntrinsics, 1>> group_delta0_;
+  std::vector<
+      Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, 0, 6 + kMaxIntrinsics, kMaxIntrinsics>>
+      group_ainv_c_;
+  std::vector<unsigned char> group_eliminated_;
   std::vector<int> moving_control_points_;
 
   // Packed state of a solve.

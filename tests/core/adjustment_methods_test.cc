@@ -22,6 +22,9 @@ namespace {
 struct Case {
   std::string name;
   SimOptions options;
+  // The plain alternation reaches the minimum within its iteration budget
+  // (not so with self-calibrated intrinsics groups, see Cases()).
+  bool plain_reaches_minimum = true;
 };
 void PrintTo(const Case& c, std::ostream* os) { *os << c.name; }
 
@@ -72,12 +75,22 @@ std::vector<Case> Cases() {
     o.adjust_intrinsics = {"fx", "fy", "cx", "cy", "k1", "k2"};
     cases.push_back({"5cam_opencv_selfcal", o});
   }
-  // Not yet here: intrinsics groups with self-calibration. The shared
-  // intrinsics are a third block adjusted with points and poses held, and
-  // that alternation crawls (6 cameras, shared c, xp, yp, k1, k2: 2.5% above
-  // the minimum after 20000 sweeps; accelerated within 1e-9 in phi but only
-  // 1.4e-5 sigma in shape after 500). Open in NOTES.md; the bundle
-  // adjustment's group tests are in bundle_adjustment_test.cc.
+  // Intrinsics groups with self-calibration: the plain method's third block
+  // (shared intrinsics with poses held) crawls where principal distance and
+  // point are coupled with the poses; the accelerated method's joint group
+  // step (AdjustmentOptions::joint_group_step) does not.
+  {
+    SimOptions o = Base(6, 150, L::kConvergent, M::kPhotogrammetric, D::kFixedControl, 19);
+    o.shared_intrinsics = true;
+    o.adjust_intrinsics = {"c_mm", "xp_mm", "yp_mm", "k1", "k2"};
+    cases.push_back({"6cam_photo_group_selfcal", o, false});
+  }
+  {
+    SimOptions o = Base(4, 120, L::kRing, M::kOpenCv, D::kWeightedControl, 20);
+    o.shared_intrinsics = true;
+    o.adjust_intrinsics = {"fx", "fy", "cx", "cy", "k1"};
+    cases.push_back({"4cam_opencv_group_selfcal", o, false});
+  }
   return cases;
 }
 
@@ -107,6 +120,7 @@ TEST_P(MethodsAgree, SamePhiResidualsAndShape) {
   const Solved bundle = SolveWith(sim->network, Method::kBundle);
   ASSERT_TRUE(bundle.solution.summary.converged);
   for (Method method : {Method::kSeparate, Method::kAccelerated}) {
+    if (method == Method::kSeparate && !c.plain_reaches_minimum) continue;
     SCOPED_TRACE(std::string(MethodName(method)));
     const Solved s = SolveWith(sim->network, method);
     const Summary& a = s.solution.summary;

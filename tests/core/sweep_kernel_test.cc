@@ -773,6 +773,7 @@ void ReferenceAdjuster::RunIterations(Network* network) {
 }
 
 int ReferenceAdjuster::FlagOutliers(const Network& network) {
+  // (Since the reference was taken: nothing flagged without sigma0.)
   const double sigma0 = solution_.summary.sigma0;
   int flagged = 0;
   for (int o = 0; o < n_observations_; ++o) {
@@ -780,7 +781,7 @@ int ReferenceAdjuster::FlagOutliers(const Network& network) {
     if (!s.used) continue;
     const Eigen::Vector2d normalised =
         s.residual_px.cwiseQuotient(network.observations[o].sigma_px) / std::max(sigma0, 1e-300);
-    s.outlier = normalised.cwiseAbs().maxCoeff() > options_.outlier_threshold;
+    s.outlier = sigma0 > 0 && normalised.cwiseAbs().maxCoeff() > options_.outlier_threshold;
     flagged += s.outlier ? 1 : 0;
   }
   return flagged;
@@ -910,6 +911,9 @@ const Solution& ReferenceAdjuster::Solve(Network* network) {
       if (o.outlier) o.used = false;
     }
   }
+  // (Since the reference was taken: every round's flags count.)
+  summary.outliers = 0;
+  for (const ObservationSolution& o : solution_.observations) summary.outliers += o.outlier ? 1 : 0;
   summary.points_flagged = 0;
   for (const PointSolution& p : solution_.points) summary.points_flagged += p.flagged ? 1 : 0;
   if (options_.compute_covariance) ComputeCovariances(*network);
@@ -1276,7 +1280,12 @@ Pair SolveBoth(const Network& start, const AdjustmentOptions& options) {
   ReferenceAdjuster ref(options);
   EXPECT_TRUE(ref.Prepare(start).ok());
   p.ref = ref.Solve(&p.ref_net);
-  SeparateAdjuster fast(options);
+  // The reference has the three-block group step; the joint one
+  // (joint_group_step) is checked against the bundle adjustment in
+  // adjustment_methods_test.cc.
+  AdjustmentOptions fast_options = options;
+  fast_options.joint_group_step = false;
+  SeparateAdjuster fast(fast_options);
   EXPECT_TRUE(fast.Prepare(start).ok());
   p.fast = fast.Solve(&p.fast_net);
   return p;
