@@ -41,8 +41,13 @@ find_package(spdlog REQUIRED)
 find_package(OpenCV 4.6 REQUIRED COMPONENTS core imgproc calib3d)
 find_package(CLI11 REQUIRED)
 find_package(Threads REQUIRED)
+find_package(PkgConfig REQUIRED)
+find_package(ZLIB REQUIRED)
+# libaravis-0.8's .pc requires libusb-1.0's (libusb-1.0-0-dev).
+pkg_check_modules(ARAVIS REQUIRED IMPORTED_TARGET aravis-0.8)
 
 add_subdirectory(core)
+add_subdirectory(drivers)
 add_subdirectory(daemon)
 
 if(SEPADJ_BUILD_TESTS)

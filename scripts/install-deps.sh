@@ -9,7 +9,7 @@ packages=(
   libopencv-dev
   nlohmann-json3-dev libspdlog-dev libcli11-dev libyaml-cpp-dev
   libsystemd-dev
-  libaravis-dev aravis-tools
+  libaravis-dev aravis-tools libusb-1.0-0-dev zlib1g-dev
   libcamera-dev
   cyclonedds-dev cyclonedds-tools
   libgtest-dev libgmock-dev libbenchmark-dev

@@ -1,5 +1,12 @@
 include(GoogleTest)
-# One executable per *_test.cc below tests/, named after the file.
+# One executable per *_test.cc below tests/, named after the file. Tests
+# under tests/drivers/ also link sepadj_drivers (and Aravis, for the fake
+# camera's own API); GLib and Aravis keep type-system and singleton memory
+# until exit, which LeakSanitizer would report: those tests run with the
+# narrow suppressions of tests/drivers/lsan.supp.
+# Tests named aravis_gv_* start arv-fake-gv-camera-0.8, which binds GVCP
+# port 3956 on 127.0.0.1: they share a resource lock so ctest -j never runs
+# two at once.
 file(GLOB_RECURSE SEPADJ_TEST_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/*_test.cc)
 foreach(src ${SEPADJ_TEST_SOURCES})
   get_filename_component(name ${src} NAME_WE)
@@ -8,5 +15,14 @@ foreach(src ${SEPADJ_TEST_SOURCES})
   target_compile_definitions(${name} PRIVATE
     SEPADJ_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
     SEPADJ_CLI="$<TARGET_FILE:sepadj>")
-  gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 600)
+  set(properties TIMEOUT 600)
+  if(src MATCHES "/tests/drivers/")
+    target_link_libraries(${name} PRIVATE sepadj_drivers PkgConfig::ARAVIS)
+    list(APPEND properties ENVIRONMENT
+         "LSAN_OPTIONS=suppressions=${CMAKE_CURRENT_SOURCE_DIR}/drivers/lsan.supp:print_suppressions=0")
+  endif()
+  if(name MATCHES "^aravis_gv_")
+    list(APPEND properties RESOURCE_LOCK gvcp_port_3956)
+  endif()
+  gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60 PROPERTIES ${properties})
 endforeach()
