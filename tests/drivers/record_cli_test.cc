@@ -1,0 +1,117 @@
+// sepadj record and sepadj info, end to end on the in-process fake camera:
+// record, describe (text and JSON), verify, and name damaged files.
+#include <gtest/gtest.h>
+#include <sys/wait.h>
+
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <nlohmann/json.hpp>
+#include <string>
+
+namespace {
+
+namespace fs = std::filesystem;
+
+struct CliRun {
+  int exit_code;
+  std::string out;
+};
+
+CliRun Cli(const std::string& args) {
+  const std::string command = std::string(SEPADJ_CLI) + " " + args + " 2>&1";
+  FILE* pipe = popen(command.c_str(), "r");
+  std::string out;
+  char buffer[4096];
+  while (std::fgets(buffer, sizeof buffer, pipe) != nullptr) out += buffer;
+  const int status = pclose(pipe);
+  return {WIFEXITED(status) ? WEXITSTATUS(status) : -1, out};
+}
+
+fs::path TempDir(const std::string& name) {
+  fs::path dir =
+      fs::temp_directory_path() / ("sepadj_cli_" + name + "_" + std::to_string(getpid()));
+  fs::remove_all(dir);
+  return dir;
+}
+
+TEST(RecordCli, RecordsTwoFakeCamerasAndInfoDescribesThem) {
+  const fs::path dir = TempDir("two");
+  CliRun rec =
+      Cli("record --camera aravis:fake --camera aravis:fake:GV02 --frames 12 "
+          "--frame-rate 100 -o " +
+          dir.string());
+  ASSERT_EQ(rec.exit_code, 0) << rec.out;
+  CliRun info = Cli("info " + dir.string() + " --json");
+  ASSERT_EQ(info.exit_code, 0) << info.out;
+  const nlohmann::json j = nlohmann::json::parse(info.out);
+  ASSERT_EQ(j["cameras"].size(), 2u);
+  EXPECT_EQ(j["cameras"][0]["id"], "GV01");
+  EXPECT_EQ(j["cameras"][1]["id"], "GV02");
+  for (const auto& c : j["cameras"]) {
+    EXPECT_EQ(c["frames"], 12);
+    EXPECT_EQ(c["width"], 512);
+    EXPECT_EQ(c["pixel_format"], "Mono8");
+    EXPECT_EQ(c["incomplete"], 0);
+    EXPECT_GT(c["rate_hz"].get<double>(), 0);
+    EXPECT_GT(c["span_s"].get<double>(), 0);
+  }
+  CliRun text = Cli("info " + dir.string() + " --verify");
+  EXPECT_EQ(text.exit_code, 0) << text.out;
+  EXPECT_NE(text.out.find("GV01"), std::string::npos);
+  EXPECT_NE(text.out.find("verified 12 frames, 0 damaged"), std::string::npos) << text.out;
+  fs::remove_all(dir);
+}
+
+TEST(RecordCli, VerifyNamesEachDamagedFile) {
+  const fs::path dir = TempDir("damaged");
+  ASSERT_EQ(
+      Cli("record --camera aravis:fake --frames 6 --frame-rate 100 -o " + dir.string()).exit_code,
+      0);
+  fs::resize_file(dir / "GV01" / "frame_00000002.pgm", 1000);
+  {
+    std::fstream f(dir / "GV01" / "frame_00000004.pgm",
+                   std::ios::binary | std::ios::in | std::ios::out);
+    f.seekp(5000);
+    f.put('\x01');
+    f.seekp(5001);
+    f.put('\x02');
+  }
+  CliRun plain = Cli("info " + dir.string());
+  EXPECT_EQ(plain.exit_code, 0) << plain.out;  // without --verify, frames are not read
+  CliRun verify = Cli("info " + dir.string() + " --verify");
+  EXPECT_EQ(verify.exit_code, 1) << verify.out;
+  EXPECT_NE(verify.out.find("GV01/frame_00000002.pgm: truncated"), std::string::npos) << verify.out;
+  EXPECT_NE(verify.out.find("GV01/frame_00000004.pgm: pixel data damaged"), std::string::npos)
+      << verify.out;
+  EXPECT_NE(verify.out.find("verified 4 frames, 2 damaged"), std::string::npos) << verify.out;
+  // The player still plays the rest.
+  const fs::path copy = TempDir("copy");
+  CliRun again = Cli("record --camera player:" + dir.string() + " --frames 4 -o " + copy.string());
+  EXPECT_EQ(again.exit_code, 0) << again.out;
+  EXPECT_NE(again.out.find("frame_00000002.pgm"), std::string::npos) << again.out;
+  fs::remove_all(dir);
+  fs::remove_all(copy);
+}
+
+TEST(RecordCli, BadArgumentsAreRefused) {
+  const fs::path dir = TempDir("bad");
+  CliRun none = Cli("record --frames 3 -o " + dir.string());
+  EXPECT_EQ(none.exit_code, 2);
+  CliRun config = Cli("record --config cell.yaml --frames 3 -o " + dir.string());
+  EXPECT_EQ(config.exit_code, 2);
+  EXPECT_NE(config.out.find("--config is not available yet"), std::string::npos) << config.out;
+  CliRun backend = Cli("record --camera usb:0 --frames 3 -o " + dir.string());
+  EXPECT_EQ(backend.exit_code, 2);
+  EXPECT_NE(backend.out.find("aravis, player"), std::string::npos) << backend.out;
+  CliRun format =
+      Cli("record --camera aravis:fake --pixel-format Mono12 --frames 3 -o " + dir.string());
+  EXPECT_EQ(format.exit_code, 2) << format.out;  // the fake camera has no Mono12
+  EXPECT_NE(format.out.find("Mono12 refused"), std::string::npos) << format.out;
+  CliRun missing = Cli("info " + dir.string() + "_nothing");
+  EXPECT_EQ(missing.exit_code, 2);
+  EXPECT_NE(missing.out.find("manifest.json: cannot open"), std::string::npos) << missing.out;
+  fs::remove_all(dir);
+}
+
+}  // namespace
