@@ -561,8 +561,13 @@ FrameResult AravisSource::NextImpl(Deadline deadline) noexcept {
       if (m.control_lost.load()) return NextImpl(deadline);  // reports the loss
       return FrameResult(SourceErrorKind::kTimeout);
     }
+    // GigE Vision 1.x block ids are 16 bits and wrap from 65535 to 1; a
+    // jump of more than half the range is a restart, not a loss.
     const uint64_t id = arv_buffer_get_frame_id(buffer);
-    if (m.have_last_id && id > m.last_id + 1) stats_.frames_lost += id - m.last_id - 1;
+    if (m.have_last_id && id != m.last_id) {
+      const uint64_t gap = id > m.last_id ? id - m.last_id - 1 : id + 65535 - m.last_id - 1;
+      if (gap < 32768) stats_.frames_lost += gap;
+    }
     m.have_last_id = true;
     m.last_id = id;
     const bool complete = arv_buffer_get_status(buffer) == ARV_BUFFER_STATUS_SUCCESS;
