@@ -45,6 +45,7 @@ find_package(PkgConfig REQUIRED)
 find_package(ZLIB REQUIRED)
 # libaravis-0.8's .pc requires libusb-1.0's (libusb-1.0-0-dev).
 pkg_check_modules(ARAVIS REQUIRED IMPORTED_TARGET aravis-0.8)
+pkg_check_modules(LIBCAMERA REQUIRED IMPORTED_TARGET libcamera)
 
 add_subdirectory(core)
 add_subdirectory(drivers)

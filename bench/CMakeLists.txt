@@ -3,7 +3,7 @@ file(GLOB SEPADJ_BENCH_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/*_b
 foreach(src ${SEPADJ_BENCH_SOURCES})
   get_filename_component(name ${src} NAME_WE)
   add_executable(${name} ${src})
-  target_link_libraries(${name} PRIVATE sepadj_core benchmark::benchmark)
+  target_link_libraries(${name} PRIVATE sepadj_core sepadj_drivers benchmark::benchmark)
   if(name MATCHES "ceres" )
     if(Ceres_FOUND)
       target_link_libraries(${name} PRIVATE Ceres::ceres)

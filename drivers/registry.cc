@@ -5,6 +5,7 @@
 #include <mutex>
 
 #include "drivers/aravis/aravis_source.h"
+#include "drivers/libcamera/libcamera_source.h"
 #include "drivers/player/player_source.h"
 
 namespace sepadj::drivers {
@@ -47,6 +48,9 @@ void RegisterBuiltinBackends() {
   // Names already taken (a test registered its own first) are kept.
   (void)RegisterBackend(
       "aravis", [](std::string_view address) { return CreateAravisSource(std::string(address)); });
+  (void)RegisterBackend("libcamera", [](std::string_view address) {
+    return CreateLibcameraSource(std::string(address));
+  });
   (void)RegisterBackend(
       "player", [](std::string_view address) { return CreatePlayerSource(std::string(address)); });
 }

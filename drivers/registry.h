@@ -1,9 +1,9 @@
 // Registry of FrameSource backends by name. A source is named by a spec
 // "BACKEND:ADDRESS" ("aravis:127.0.0.1", "player:/data/rec1"); the part
 // after the first ':' is the backend's to interpret. The built-in
-// backends ("aravis", "player") are registered by RegisterBuiltinBackends(),
-// which CreateSource() calls on first use; others register with
-// RegisterBackend() before that (later: "synthetic", "libcamera").
+// backends ("aravis", "libcamera", "player") are registered by
+// RegisterBuiltinBackends(), which CreateSource() calls on first use;
+// others register with RegisterBackend() (later: "synthetic").
 // Not for the real-time path (start-up only). Thread-safe.
 #pragma once
 

@@ -26,3 +26,7 @@ foreach(src ${SEPADJ_TEST_SOURCES})
   endif()
   gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60 PROPERTIES ${properties})
 endforeach()
+
+# Hardware checks: built, never run by ctest (they need a real camera).
+add_executable(libcamera_hardware_check hardware/libcamera_hardware_check.cc)
+target_link_libraries(libcamera_hardware_check PRIVATE sepadj_drivers)

@@ -103,7 +103,7 @@ TEST(RecordCli, BadArgumentsAreRefused) {
   EXPECT_NE(config.out.find("--config is not available yet"), std::string::npos) << config.out;
   CliRun backend = Cli("record --camera usb:0 --frames 3 -o " + dir.string());
   EXPECT_EQ(backend.exit_code, 2);
-  EXPECT_NE(backend.out.find("aravis, player"), std::string::npos) << backend.out;
+  EXPECT_NE(backend.out.find("aravis, libcamera, player"), std::string::npos) << backend.out;
   CliRun format =
       Cli("record --camera aravis:fake --pixel-format Mono12 --frames 3 -o " + dir.string());
   EXPECT_EQ(format.exit_code, 2) << format.out;  // the fake camera has no Mono12

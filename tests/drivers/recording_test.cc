@@ -170,7 +170,9 @@ TEST(Player, PlaysAllCamerasInCaptureOrderBitForBit) {
     EXPECT_EQ(f.camera_id, i % 2 == 0 ? "cam8" : "cam16");
     (f.camera_id == "cam8" ? n8 : n16)++;
     ExpectContent(f);
-    if (f.camera_id == "cam16" && f.sequence == 101) EXPECT_EQ(f.flags, kFrameIncomplete);
+    if (f.camera_id == "cam16" && f.sequence == 101) {
+      EXPECT_EQ(f.flags, kFrameIncomplete);
+    }
   }
   EXPECT_EQ(n8, 6);
   EXPECT_EQ(n16, 6);
