@@ -1,5 +1,5 @@
 cmake_minimum_required(VERSION 3.25)
-project(sepadj VERSION 0.1.0 LANGUAGES CXX)
+project(sepadj VERSION 0.1.0 LANGUAGES CXX C)  # C: the idlc-generated type support
 
 # Layers, bottom to top (each may depend only on those above it in this list):
 #   core     pure computation: Eigen, OpenCV, nlohmann-json, spdlog
@@ -41,6 +41,11 @@ find_package(spdlog REQUIRED)
 find_package(OpenCV 4.6 REQUIRED COMPONENTS core imgproc calib3d)
 find_package(CLI11 REQUIRED)
 find_package(Threads REQUIRED)
+# daemon/ only (core never links these):
+find_package(yaml-cpp 0.7 REQUIRED)
+find_package(CycloneDDS 0.10 REQUIRED)  # also brings idlc_generate()
+find_package(PkgConfig REQUIRED)
+pkg_check_modules(SYSTEMD REQUIRED IMPORTED_TARGET libsystemd)
 
 add_subdirectory(core)
 add_subdirectory(daemon)

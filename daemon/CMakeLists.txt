@@ -1,4 +1,39 @@
+# daemon/: the sepadjd service, the sepadj CLI, and what only they link
+# (yaml-cpp, Cyclone DDS, libsystemd). sepadj_daemon holds everything but
+# the two main() files, so that tests link the same code.
+
+# DDS types: sepadj.idl compiled by idlc at build time (C type support).
+idlc_generate(TARGET sepadj_idl FILES ${CMAKE_CURRENT_SOURCE_DIR}/idl/sepadj.idl
+              DEFAULT_EXTENSIBILITY final)
+
+file(GLOB SEPADJ_DAEMON_SOURCES CONFIGURE_DEPENDS
+     ${CMAKE_CURRENT_SOURCE_DIR}/config/*.cc
+     ${CMAKE_CURRENT_SOURCE_DIR}/dds/*.cc
+     ${CMAKE_CURRENT_SOURCE_DIR}/output/*.cc
+     ${CMAKE_CURRENT_SOURCE_DIR}/service/*.cc)
+add_library(sepadj_daemon STATIC ${SEPADJ_DAEMON_SOURCES})
+target_include_directories(sepadj_daemon PUBLIC ${PROJECT_SOURCE_DIR})
+target_link_libraries(sepadj_daemon PUBLIC sepadj_core sepadj_idl yaml-cpp CycloneDDS::ddsc
+                      PkgConfig::SYSTEMD Threads::Threads)
+
 file(GLOB SEPADJ_CLI_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/cli/*.cc)
 add_executable(sepadj ${SEPADJ_CLI_SOURCES})
-target_link_libraries(sepadj PRIVATE sepadj_core CLI11::CLI11)
-install(TARGETS sepadj RUNTIME DESTINATION bin)
+target_link_libraries(sepadj PRIVATE sepadj_daemon CLI11::CLI11)
+
+add_executable(sepadjd ${CMAKE_CURRENT_SOURCE_DIR}/sepadjd/main.cc)
+target_link_libraries(sepadjd PRIVATE sepadj_daemon CLI11::CLI11)
+
+include(GNUInstallDirs)
+install(TARGETS sepadj RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
+install(TARGETS sepadjd RUNTIME DESTINATION ${CMAKE_INSTALL_SBINDIR})
+install(FILES ${CMAKE_CURRENT_SOURCE_DIR}/idl/sepadj.idl DESTINATION ${CMAKE_INSTALL_DATADIR}/sepadj/idl)
+install(FILES ${PROJECT_SOURCE_DIR}/systemd/sepadj.service DESTINATION lib/systemd/system)
+install(FILES ${PROJECT_SOURCE_DIR}/systemd/sepadj-sysusers.conf DESTINATION lib/sysusers.d
+        RENAME sepadj.conf)
+install(FILES ${PROJECT_SOURCE_DIR}/systemd/sepadj-tmpfiles.conf DESTINATION lib/tmpfiles.d
+        RENAME sepadj.conf)
+install(FILES ${PROJECT_SOURCE_DIR}/config/demo.yaml ${PROJECT_SOURCE_DIR}/config/example-cell.yaml
+              ${PROJECT_SOURCE_DIR}/config/cyclonedds-loopback.xml
+        DESTINATION ${CMAKE_INSTALL_DATADIR}/sepadj/config)
+install(FILES ${PROJECT_SOURCE_DIR}/tools/python/subscribe_targets.py
+        DESTINATION ${CMAKE_INSTALL_DATADIR}/sepadj/python)

@@ -1,0 +1,162 @@
+// The cell file (YAML): everything sepadjd needs to measure one cell —
+// system id; cameras (driver and its settings, calibration inline or
+// imported from an OpenCV cv::FileStorage file, starting pose); detection;
+// control targets (inline or CSV); solver; frame-set sync; outputs (DDS and
+// results file); logging. config/example-cell.yaml is the annotated
+// reference of every key; config/demo.yaml is the embedded default.
+//
+// Reading is strict and reports every problem at once, one line each,
+// "FILE:LINE:COLUMN: PATH: what is wrong", e.g.
+//   cell.yaml:23:5: cameras[1].settings.exposure_us: expected a positive number, got 'fast'
+// LINE and COLUMN are 1-based and point at the offending value (for a
+// missing key: at the mapping that lacks it). Classes of problems: YAML
+// syntax, unknown or duplicate keys, wrong types, values out of range or
+// not among the allowed words, missing required keys, files that do not
+// exist or cannot be read (calibration, control CSV, DDS profile, results
+// directory), and inconsistent settings (datum without enough control
+// targets or fixed cameras, duplicate ids, sync that needs more cameras
+// than the cell has, ...). Relative paths in the file are relative to the
+// directory of the cell file; the loaded config holds absolute paths.
+//
+// Units: exposure_us in microseconds, gain_db in decibel, frame_rate_hz in
+// hertz, coordinates and sigmas in the cell's unit (that of the control
+// targets, usually mm), times as their suffix says.
+//
+// Driver settings are validated here against the key set of each backend
+// (aravis, libcamera, player, synthetic) so that a typo fails before
+// anything opens; the drivers of drivers/ take them as typed values.
+//
+// Not real-time (allocation, file I/O); used at start-up and on reload.
+#pragma once
+
+#include <cstdint>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "core/adjust/summary.h"
+#include "core/common/result.h"
+#include "core/network/network.h"
+
+namespace sepadj::config {
+
+enum class Driver { kAravis, kLibcamera, kPlayer, kSynthetic };
+std::string_view DriverName(Driver driver);
+
+// Settings of one camera's frame source. Which keys a driver accepts:
+//   aravis:    address | serial | user_id (exactly one), pixel_format,
+//              exposure_us, gain_db, trigger, frame_rate_hz, packet_size,
+//              packet_delay_ns, socket_buffer
+//   libcamera: camera_id | model (exactly one), pixel_format (Mono8 only),
+//              exposure_us, gain_db, frame_rate_hz
+//   player:    recording (an existing directory, required),
+//              recording_camera (default: the camera's id), pace, loop
+//   synthetic: frame_rate_hz, seed, noise_px
+// 0 / empty means "the driver's default".
+struct DriverSettings {
+  std::string address, serial, user_id;  // aravis
+  std::string camera_id, model;          // libcamera
+  std::string recording;                 // player (absolute path)
+  std::string recording_camera;
+  std::string pace = "recorded";  // player: recorded | max
+  bool loop = false;
+  std::string pixel_format = "Mono8";  // Mono8 | Mono12 | Mono16
+  double exposure_us = 0;
+  double gain_db = 0;
+  std::string trigger = "free-run";  // free-run | software | line0..line3
+  double frame_rate_hz = 0;
+  int packet_size = 0;  // bytes, 576..9216; 0: negotiated
+  int packet_delay_ns = 0;
+  std::string socket_buffer = "auto";  // auto | fixed
+  uint64_t seed = 1;                   // synthetic
+  double noise_px = 0.02;              // synthetic: centroid noise, px
+};
+
+struct CameraConfig {
+  std::string id;
+  Driver driver = Driver::kSynthetic;
+  DriverSettings settings;
+  // Interior orientation, image size and starting pose, as the solver uses
+  // them (camera.id == id).
+  Camera camera;
+  std::string calibration_file;  // absolute path, empty when inline
+};
+
+struct DetectionConfig {
+  int threshold = 40;            // grey level above background, 1..65535
+  double min_diameter_px = 3;    // > 0
+  double max_diameter_px = 40;   // > min_diameter_px
+  double min_circularity = 0.6;  // (0, 1]
+  int max_targets_per_camera = 512;
+};
+
+struct ControlTarget {
+  int64_t id = 0;
+  Eigen::Vector3d xyz = Eigen::Vector3d::Zero();
+  Eigen::Vector3d sigma = Eigen::Vector3d::Zero();  // 0: coordinate fixed
+};
+
+enum class Datum { kControl, kFixedCameras, kFree };
+std::string_view DatumName(Datum datum);
+
+struct SolverConfig {
+  Method method = Method::kAccelerated;
+  int max_iterations = 30;
+  double time_budget_us = 2000;  // 0: none
+  double tolerance = 1e-7;       // relative decrease of phi
+  Datum datum = Datum::kControl;
+  double outlier_threshold = 4.0;
+  bool drop_outliers = false;
+};
+
+struct SyncConfig {
+  std::string mode = "sequence";       // sequence | timestamp
+  double tolerance_us = 500;           // timestamp mode
+  double max_wait_ms = 20;             // a set incomplete after this is handled by `incomplete`
+  std::string incomplete = "partial";  // drop | partial
+  int min_cameras = 2;
+};
+
+struct DdsConfig {
+  bool enabled = true;
+  int domain = 0;                        // 0..232
+  std::string topic_prefix = "sepadj_";  // letters, digits, '_', '/'
+  std::string reliability = "reliable";  // reliable | best-effort
+  int history_depth = 8;                 // 1..10000
+  double deadline_ms = 0;                // 0: none
+  std::string profile;                   // absolute path of a Cyclone XML, empty: none
+  int queue_capacity = 64;               // frames, 1..4096
+};
+
+struct OutputsConfig {
+  DdsConfig dds;
+  std::string results_file;  // absolute path, empty: none (JSON Lines)
+};
+
+struct LoggingConfig {
+  std::string level = "info";       // trace | debug | info | warn | error | critical | off
+  double frame_messages_per_s = 1;  // rate limit of frame-path messages, > 0
+};
+
+struct CellConfig {
+  std::string source;  // the file it was read from
+  std::string system_id;
+  std::vector<CameraConfig> cameras;
+  DetectionConfig detection;
+  std::vector<ControlTarget> control;
+  std::string control_file;  // absolute path, empty when inline
+  SolverConfig solver;
+  SyncConfig sync;
+  OutputsConfig outputs;
+  LoggingConfig logging;
+};
+
+// Parses `yaml_text`; `source_name` prefixes messages, `base_dir` resolves
+// relative paths. The error lists every problem, one per line.
+Result<CellConfig> ParseCellConfig(const std::string& yaml_text, const std::string& source_name,
+                                   const std::string& base_dir);
+
+// Reads and parses a cell file.
+Result<CellConfig> LoadCellConfig(const std::string& path);
+
+}  // namespace sepadj::config
