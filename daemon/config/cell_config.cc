@@ -229,10 +229,16 @@ void CellParser::ParseSettings(const YAML::Node& node, const std::string& path, 
   if (!is_map) return;
   auto get = [&](std::string_view key) { return c_.Get(node, path, key); };
   auto at = [&](std::string_view key) { return KeyPath(path, key); };
-  Set(c_.Number(get("exposure_us"), at("exposure_us"), NumberRule::Positive()), &s->exposure_us);
-  Set(c_.Number(get("gain_db"), at("gain_db"), NumberRule::NonNegative()), &s->gain_db);
-  Set(c_.Number(get("frame_rate_hz"), at("frame_rate_hz"), NumberRule::Positive()),
-      &s->frame_rate_hz);
+  // Keys the driver does not take were reported by Mapping; not read again.
+  const bool camera_settings = driver == Driver::kAravis || driver == Driver::kLibcamera;
+  if (camera_settings) {
+    Set(c_.Number(get("exposure_us"), at("exposure_us"), NumberRule::Positive()), &s->exposure_us);
+    Set(c_.Number(get("gain_db"), at("gain_db"), NumberRule::NonNegative()), &s->gain_db);
+  }
+  if (driver != Driver::kPlayer) {
+    Set(c_.Number(get("frame_rate_hz"), at("frame_rate_hz"), NumberRule::Positive()),
+        &s->frame_rate_hz);
+  }
   switch (driver) {
     case Driver::kAravis: {
       int ids = 0;
@@ -683,7 +689,8 @@ void CellParser::ParseLogging(const YAML::Node& node, const std::string& path, L
 void CellParser::CheckConsistency(const YAML::Node& root, const CellConfig& cell) {
   if (!cameras_read_) return;
   const YAML::Node solver = c_.Get(root, "", "solver");
-  const YAML::Node datum_node = solver.IsMap() ? c_.Get(solver, "solver", "datum") : YAML::Node();
+  const YAML::Node datum_node =
+      solver.IsMap() ? c_.Get(solver, "solver", "datum") : YAML::Node(YAML::NodeType::Undefined);
   const YAML::Mark datum_mark =
       datum_node.IsDefined() ? datum_node.Mark() : (solver.IsDefined() ? solver : root).Mark();
   std::vector<std::string> fixed;
@@ -725,7 +732,8 @@ void CellParser::CheckConsistency(const YAML::Node& root, const CellConfig& cell
   }
   const YAML::Node sync = c_.Get(root, "", "sync");
   if (cell.sync.min_cameras > static_cast<int>(cell.cameras.size())) {
-    const YAML::Node mc = sync.IsMap() ? c_.Get(sync, "sync", "min_cameras") : YAML::Node();
+    const YAML::Node mc =
+        sync.IsMap() ? c_.Get(sync, "sync", "min_cameras") : YAML::Node(YAML::NodeType::Undefined);
     c_.Report((mc.IsDefined()     ? mc
                : sync.IsDefined() ? sync
                                   : root)

@@ -161,11 +161,9 @@ YAML::Node YamlChecker::Get(const YAML::Node& mapping, const std::string& path,
       if (entry.first.IsScalar() && entry.first.Scalar() == key) return entry.second;
     }
     if (required) Report(mapping.Mark(), path, "missing required key '" + std::string(key) + "'");
-    // A const lookup of an absent key yields an undefined node and leaves
-    // the mapping as it is.
-    const YAML::Node& const_mapping = mapping;
-    return const_mapping[std::string(key)];
   }
+  // Not a zombie node from operator[] (whose Mark() throws): a valid node
+  // of type Undefined, IsDefined() false, null Mark.
   return YAML::Node(YAML::NodeType::Undefined);
 }
 
