@@ -11,7 +11,7 @@ foreach(src ${SEPADJ_TEST_SOURCES})
     target_link_libraries(${name} PRIVATE sepadj_daemon GTest::gtest GTest::gtest_main)
     # DDS tests use their own domain ids; the lock keeps two of them from
     # discovering each other's participants on loopback all the same.
-    if(name MATCHES "dds|listen|python")
+    if(name MATCHES "dds|listen|python|sepadjd")
       list(APPEND properties RESOURCE_LOCK sepadj_dds)
     endif()
   else()

@@ -1,0 +1,504 @@
+// sepadjd as systemd runs it: --check-config as a process, and the service
+// protocol on a NOTIFY_SOCKET this test listens on (READY, STATUS,
+// WATCHDOG, RELOADING with a changed and with an invalid configuration,
+// STOPPING and exit 0 on SIGTERM), with the network-file bridge as the
+// frame source, DDS over the loopback profile and a results file; what
+// `sepadj listen` receives equals the results file.
+#include <gtest/gtest.h>
+#include <poll.h>
+#include <sys/socket.h>
+#include <sys/un.h>
+
+#include <chrono>
+#include <filesystem>
+#include <fstream>
+#include <map>
+#include <nlohmann/json.hpp>
+#include <sstream>
+
+#include "tests/support/process.h"
+
+namespace sepadj {
+namespace {
+namespace fs = std::filesystem;
+using testing::ChildProcess;
+using testing::SplitLines;
+
+std::string ReadFile(const fs::path& p) {
+  std::ifstream in(p);
+  std::stringstream s;
+  s << in.rdbuf();
+  return s.str();
+}
+
+class SepadjdTest : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    dir_ = fs::temp_directory_path() /
+           ("sepadjd-" + std::to_string(::getpid()) + "-" +
+            ::testing::UnitTest::GetInstance()->current_test_info()->name());
+    fs::create_directories(dir_);
+  }
+  void TearDown() override { fs::remove_all(dir_); }
+  fs::path dir_;
+};
+
+TEST_F(SepadjdTest, CheckConfigAcceptsShippedFiles) {
+  for (const char* name : {"demo.yaml", "example-cell.yaml"}) {
+    const std::string path = std::string(SEPADJ_SOURCE_DIR) + "/config/" + name;
+    ChildProcess check({SEPADJD, "--check-config", path}, /*capture_stderr=*/true);
+    const std::string out = check.ReadAll();
+    EXPECT_EQ(check.Wait(), 0) << out;
+    EXPECT_NE(out.find(path + ": valid (system "), std::string::npos) << out;
+  }
+}
+
+TEST_F(SepadjdTest, CheckConfigReportsEveryProblemAndFails) {
+  const fs::path cell = dir_ / "cell.yaml";
+  std::ofstream(cell) << "system_id: x\n"
+                         "cameras:\n"
+                         "  - id: cam0\n"
+                         "    driver: gige\n"
+                         "    calibration: {file: none.yml}\n"
+                         "    pose: {rotation_vector: [0, 0, 0], translation: [0, 0, 1]}\n"
+                         "solver: {max_iterations: 0}\n";
+  ChildProcess check({SEPADJD, "--check-config", cell.string()}, /*capture_stderr=*/true);
+  const std::string out = check.ReadAll();
+  EXPECT_EQ(check.Wait(), 2);
+  const std::string c = cell.string();
+  EXPECT_EQ(out, c +
+                     ":4:13: cameras[0].driver: expected one of aravis, libcamera, player, "
+                     "synthetic; got 'gige'\n" +
+                     c +
+                     ":5:25: cameras[0].calibration.file: file 'none.yml' does not exist "
+                     "(looked for " +
+                     (dir_ / "none.yml").string() + ")\n" + c +
+                     ":7:27: solver.max_iterations: expected an integer in [1, 100000], got "
+                     "'0'\n" +
+                     c +
+                     ":7:9: solver.datum: 'control' needs at least 3 control targets, the cell "
+                     "has 0 (add control.points or control.file, or choose datum "
+                     "'fixed-cameras' or 'free')\n" +
+                     c +
+                     ":8:1: sync.min_cameras: 2 cameras needed per frame set, but the cell "
+                     "has 1\n");
+}
+
+TEST_F(SepadjdTest, WithoutFrameSourceSaysSoAndFails) {
+  ChildProcess run({SEPADJD, "--config", std::string(SEPADJ_SOURCE_DIR) + "/config/demo.yaml"},
+                   /*capture_stderr=*/true);
+  const std::string out = run.ReadAll();
+  EXPECT_EQ(run.Wait(), 1);
+  EXPECT_NE(out.find("no frame source: the camera pipeline"), std::string::npos) << out;
+}
+
+// The service manager's side of sd_notify: a datagram socket.
+class NotifySocket {
+ public:
+  explicit NotifySocket(const fs::path& path) : path_(path) {
+    fd_ = ::socket(AF_UNIX, SOCK_DGRAM | SOCK_CLOEXEC, 0);
+    sockaddr_un addr{};
+    addr.sun_family = AF_UNIX;
+    std::snprintf(addr.sun_path, sizeof addr.sun_path, "%s", path.c_str());
+    bound_ = ::bind(fd_, reinterpret_cast<sockaddr*>(&addr), sizeof addr) == 0;
+  }
+  ~NotifySocket() { ::close(fd_); }
+  bool bound() const { return bound_; }
+
+  // Waits (at most 30 s: a bound against hanging, not a timing check)
+  // until a message containing `text` arrives; keeps all messages seen.
+  bool WaitFor(const std::string& text) {
+    for (size_t i = seen_; i < messages_.size(); ++i) {
+      if (messages_[i].find(text) != std::string::npos) {
+        seen_ = i + 1;
+        return true;
+      }
+    }
+    seen_ = messages_.size();
+    const auto end = std::chrono::steady_clock::now() + std::chrono::seconds(30);
+    while (std::chrono::steady_clock::now() < end) {
+      pollfd p{fd_, POLLIN, 0};
+      if (::poll(&p, 1, 100) <= 0) continue;
+      char buffer[4096];
+      const ssize_t n = ::recv(fd_, buffer, sizeof buffer, 0);
+      if (n <= 0) continue;
+      messages_.emplace_back(buffer, static_cast<size_t>(n));
+      seen_ = messages_.size();
+      if (messages_.back().find(text) != std::string::npos) return true;
+    }
+    return false;
+  }
+  const std::vector<std::string>& messages() const { return messages_; }
+
+ private:
+  fs::path path_;
+  int fd_ = -1;
+  bool bound_ = false;
+  std::vector<std::string> messages_;
+  size_t seen_ = 0;
+};
+
+std::string CellYaml(const fs::path& results, int max_iterations) {
+  std::string text = ReadFile(std::string(SEPADJ_SOURCE_DIR) + "/config/demo.yaml");
+  auto replace = [&](const std::string& a, const std::string& b) {
+    const size_t at = text.find(a);
+    if (at != std::string::npos) text.replace(at, a.size(), b);
+  };
+  replace("    domain: 0\n", "    domain: 86\n");
+  replace("    profile: cyclonedds-loopback.xml\n",
+          "    profile: " + std::string(SEPADJ_SOURCE_DIR) + "/config/cyclonedds-loopback.xml\n");
+  replace("  max_iterations: 30\n", "  max_iterations: " + std::to_string(max_iterations) + "\n");
+  replace("    queue_capacity: 64\n",
+          "    queue_capacity: 64\n  results_file: " + results.string() + "\n");
+  return text;
+}
+
+TEST_F(SepadjdTest, ServiceProtocolAndOutputsOverLoopbackDds) {
+  const fs::path net = dir_ / "net.json", cell = dir_ / "cell.yaml", results = dir_ / "r.jsonl";
+  {
+    ChildProcess sim({SEPADJ_CLI, "simulate", "--cameras", "4", "--points", "60", "--start", "cold",
+                      "--seed", "3", "--datum", "fixed-control", "-o", net.string()},
+                     true);
+    sim.ReadAll();
+    ASSERT_EQ(sim.Wait(), 0);
+  }
+  std::ofstream(cell) << CellYaml(results, 30);
+  NotifySocket notify(dir_ / "notify");
+  ASSERT_TRUE(notify.bound());
+
+  // The listener first: sepadjd's first frames may still precede the
+  // match; frames are compared by sequence.
+  ::setenv("CYCLONEDDS_URI",
+           ("file://" + std::string(SEPADJ_SOURCE_DIR) + "/config/cyclonedds-loopback.xml").c_str(),
+           1);
+  ChildProcess listen({SEPADJ_CLI, "listen", "--domain", "86", "--prefix", "sepadj_", "--format",
+                       "jsonl", "--count", "10", "--timeout", "60"});
+  ::setenv("NOTIFY_SOCKET", (dir_ / "notify").c_str(), 1);
+  ::setenv("WATCHDOG_USEC", "400000", 1);
+  ChildProcess daemon({SEPADJD, "--config", cell.string(), "--network-source", net.string(),
+                       "--rate-hz", "50", "--noise-px", "0.05"},
+                      /*capture_stderr=*/true);
+  ::unsetenv("NOTIFY_SOCKET");
+  ::unsetenv("WATCHDOG_USEC");
+  ASSERT_GT(daemon.pid(), 0);
+
+  EXPECT_TRUE(notify.WaitFor("READY=1"));
+  EXPECT_TRUE(notify.WaitFor("WATCHDOG=1"));
+  EXPECT_TRUE(notify.WaitFor("STATUS="));
+  const std::vector<std::string> received = SplitLines(listen.ReadAll());
+  EXPECT_EQ(listen.Wait(), 0);
+
+  // A changed, valid configuration: RELOADING=1, then READY=1.
+  std::ofstream(cell) << CellYaml(results, 25);
+  ::kill(daemon.pid(), SIGHUP);
+  EXPECT_TRUE(notify.WaitFor("RELOADING=1"));
+  EXPECT_TRUE(notify.WaitFor("READY=1"));
+  // An invalid one: rejected, the service keeps running (watchdog goes on).
+  std::ofstream(cell) << "system_id: [\n";
+  ::kill(daemon.pid(), SIGHUP);
+  EXPECT_TRUE(notify.WaitFor("RELOADING=1"));
+  EXPECT_TRUE(notify.WaitFor("READY=1"));
+  EXPECT_TRUE(notify.WaitFor("WATCHDOG=1"));
+
+  ::kill(daemon.pid(), SIGTERM);
+  EXPECT_TRUE(notify.WaitFor("STOPPING=1"));
+  const std::string log = daemon.ReadAll();
+  EXPECT_EQ(daemon.Wait(), 0) << log;
+  EXPECT_NE(log.find("configuration reloaded"), std::string::npos) << log;
+  EXPECT_NE(log.find("reload rejected, keeping the running configuration"), std::string::npos)
+      << log;
+  EXPECT_NE(log.find("YAML syntax error"), std::string::npos) << log;
+
+  // Results file: consecutive sequences from 1; what DDS delivered is the
+  // same, field for field (publication times differ by sink).
+  std::map<uint64_t, nlohmann::json> by_sequence;
+  uint64_t expected_sequence = 1;
+  for (const std::string& line : SplitLines(ReadFile(results))) {
+    nlohmann::json j = nlohmann::json::parse(line);
+    EXPECT_EQ(j.at("sequence").get<uint64_t>(), expected_sequence++);
+    EXPECT_EQ(j.at("targets").size(), 60u);
+    j.erase("publication_time_ns");
+    by_sequence[j.at("sequence").get<uint64_t>()] = j;
+  }
+  ASSERT_GE(by_sequence.size(), 10u);
+  ASSERT_EQ(received.size(), 10u);
+  for (const std::string& line : received) {
+    nlohmann::json j = nlohmann::json::parse(line);
+    j.erase("publication_time_ns");
+    const uint64_t seq = j.at("sequence").get<uint64_t>();
+    ASSERT_EQ(by_sequence.count(seq), 1u) << seq;
+    EXPECT_EQ(j, by_sequence[seq]) << "sequence " << seq;
+    EXPECT_EQ(j.at("system_id"), "demo-cell");
+  }
+}
+
+}  // namespace
+}  // namespace sepadj
+                     c + ":4:13: cameras[0].driver: expected one of aravis, libcamera, player, "
+                         "synthetic; got 'gige'\n" +
+                     c + ":5:25: cameras[0].calibration.file: file 'none.yml' does not exist "
+                         "(looked for " + (dir_ / "none.yml").string() + ")\n" +
+                     c + ":7:9: solver.datum: 'control' needs at least 3 control targets, the "
+                         "cell has 0 (add control.points or control.file, or choose datum "
+                         "'fixed-cameras' or 'free')\n" +
+                     c + ":7:26: solver.max_iterations: expected an integer in [1, 100000], got "
+                         "'0'\n");// sepadjd as systemd runs it: --check-config as a process, and the service
+                     // protocol on a NOTIFY_SOCKET this test listens on (READY, STATUS,
+                     // WATCHDOG, RELOADING with a changed and with an invalid configuration,
+                     // STOPPING and exit 0 on SIGTERM), with the network-file bridge as the
+                     // frame source, DDS over the loopback profile and a results file; what
+                     // `sepadj listen` receives equals the results file.
+#include <gtest/gtest.h>
+#include <poll.h>
+#include <sys/socket.h>
+#include <sys/un.h>
+
+#include <chrono>
+#include <filesystem>
+#include <fstream>
+#include <map>
+#include <nlohmann/json.hpp>
+#include <sstream>
+
+#include "tests/support/process.h"
+
+                     namespace sepadj {
+                     namespace {
+                     namespace fs = std::filesystem;
+                     using testing::ChildProcess;
+                     using testing::SplitLines;
+
+                     std::string ReadFile(const fs::path& p) {
+                       std::ifstream in(p);
+                       std::stringstream s;
+                       s << in.rdbuf();
+                       return s.str();
+                     }
+
+                     class SepadjdTest : public ::testing::Test {
+                      protected:
+                       void SetUp() override {
+                         dir_ = fs::temp_directory_path() /
+                                ("sepadjd-" + std::to_string(::getpid()) + "-" +
+                                 ::testing::UnitTest::GetInstance()->current_test_info()->name());
+                         fs::create_directories(dir_);
+                       }
+                       void TearDown() override { fs::remove_all(dir_); }
+                       fs::path dir_;
+                     };
+
+                     TEST_F(SepadjdTest, CheckConfigAcceptsShippedFiles) {
+                       for (const char* name : {"demo.yaml", "example-cell.yaml"}) {
+                         const std::string path =
+                             std::string(SEPADJ_SOURCE_DIR) + "/config/" + name;
+                         ChildProcess check({SEPADJD, "--check-config", path},
+                                            /*capture_stderr=*/true);
+                         const std::string out = check.ReadAll();
+                         EXPECT_EQ(check.Wait(), 0) << out;
+                         EXPECT_NE(out.find(path + ": valid (system "), std::string::npos) << out;
+                       }
+                     }
+
+                     TEST_F(SepadjdTest, CheckConfigReportsEveryProblemAndFails) {
+                       const fs::path cell = dir_ / "cell.yaml";
+                       std::ofstream(cell)
+                           << "system_id: x\n"
+                              "cameras:\n"
+                              "  - id: cam0\n"
+                              "    driver: gige\n"
+                              "    calibration: {file: none.yml}\n"
+                              "    pose: {rotation_vector: [0, 0, 0], translation: [0, 0, 1]}\n"
+                              "solver: {max_iterations: 0}\n";
+                       ChildProcess check({SEPADJD, "--check-config", cell.string()},
+                                          /*capture_stderr=*/true);
+                       const std::string out = check.ReadAll();
+                       EXPECT_EQ(check.Wait(), 2);
+                       const std::string c = cell.string();
+                       EXPECT_EQ(
+                           out,
+                           c +
+                               ":4:13: cameras[0].driver: expected one of aravis, libcamera, "
+                               "player, "
+                               "synthetic; got 'gige'\n" +
+                               c +
+                               ":5:25: cameras[0].calibration.file: file 'none.yml' does not exist "
+                               "(looked for " +
+                               (dir_ / "none.yml").string() + ")\n" + c +
+                               ":7:27: solver.max_iterations: expected an integer in [1, 100000], "
+                               "got "
+                               "'0'\n" +
+                               c +
+                               ":7:9: solver.datum: 'control' needs at least 3 control targets, "
+                               "the cell "
+                               "has 0 (add control.points or control.file, or choose datum "
+                               "'fixed-cameras' or 'free')\n" +
+                               c +
+                               ":8:1: sync.min_cameras: 2 cameras needed per frame set, but the "
+                               "cell "
+                               "has 1\n");
+                     }
+
+                     TEST_F(SepadjdTest, WithoutFrameSourceSaysSoAndFails) {
+                       ChildProcess run({SEPADJD, "--config",
+                                         std::string(SEPADJ_SOURCE_DIR) + "/config/demo.yaml"},
+                                        /*capture_stderr=*/true);
+                       const std::string out = run.ReadAll();
+                       EXPECT_EQ(run.Wait(), 1);
+                       EXPECT_NE(out.find("no frame source: the camera pipeline"),
+                                 std::string::npos)
+                           << out;
+                     }
+
+                     // The service manager's side of sd_notify: a datagram socket.
+                     class NotifySocket {
+                      public:
+                       explicit NotifySocket(const fs::path& path) : path_(path) {
+                         fd_ = ::socket(AF_UNIX, SOCK_DGRAM | SOCK_CLOEXEC, 0);
+                         sockaddr_un addr{};
+                         addr.sun_family = AF_UNIX;
+                         std::snprintf(addr.sun_path, sizeof addr.sun_path, "%s", path.c_str());
+                         bound_ = ::bind(fd_, reinterpret_cast<sockaddr*>(&addr), sizeof addr) == 0;
+                       }
+                       ~NotifySocket() { ::close(fd_); }
+                       bool bound() const { return bound_; }
+
+                       // Waits (at most 30 s: a bound against hanging, not a timing check)
+                       // until a message containing `text` arrives; keeps all messages seen.
+                       bool WaitFor(const std::string& text) {
+                         for (size_t i = seen_; i < messages_.size(); ++i) {
+                           if (messages_[i].find(text) != std::string::npos) {
+                             seen_ = i + 1;
+                             return true;
+                           }
+                         }
+                         seen_ = messages_.size();
+                         const auto end =
+                             std::chrono::steady_clock::now() + std::chrono::seconds(30);
+                         while (std::chrono::steady_clock::now() < end) {
+                           pollfd p{fd_, POLLIN, 0};
+                           if (::poll(&p, 1, 100) <= 0) continue;
+                           char buffer[4096];
+                           const ssize_t n = ::recv(fd_, buffer, sizeof buffer, 0);
+                           if (n <= 0) continue;
+                           messages_.emplace_back(buffer, static_cast<size_t>(n));
+                           seen_ = messages_.size();
+                           if (messages_.back().find(text) != std::string::npos) return true;
+                         }
+                         return false;
+                       }
+                       const std::vector<std::string>& messages() const { return messages_; }
+
+                      private:
+                       fs::path path_;
+                       int fd_ = -1;
+                       bool bound_ = false;
+                       std::vector<std::string> messages_;
+                       size_t seen_ = 0;
+                     };
+
+                     std::string CellYaml(const fs::path& results, int max_iterations) {
+                       std::string text =
+                           ReadFile(std::string(SEPADJ_SOURCE_DIR) + "/config/demo.yaml");
+                       auto replace = [&](const std::string& a, const std::string& b) {
+                         const size_t at = text.find(a);
+                         if (at != std::string::npos) text.replace(at, a.size(), b);
+                       };
+                       replace("    domain: 0\n", "    domain: 86\n");
+                       replace("    profile: cyclonedds-loopback.xml\n",
+                               "    profile: " + std::string(SEPADJ_SOURCE_DIR) +
+                                   "/config/cyclonedds-loopback.xml\n");
+                       replace("  max_iterations: 30\n",
+                               "  max_iterations: " + std::to_string(max_iterations) + "\n");
+                       replace(
+                           "    queue_capacity: 64\n",
+                           "    queue_capacity: 64\n  results_file: " + results.string() + "\n");
+                       return text;
+                     }
+
+                     TEST_F(SepadjdTest, ServiceProtocolAndOutputsOverLoopbackDds) {
+                       const fs::path net = dir_ / "net.json", cell = dir_ / "cell.yaml",
+                                      results = dir_ / "r.jsonl";
+                       {
+                         ChildProcess sim({SEPADJ_CLI, "simulate", "--cameras", "4", "--points",
+                                           "60", "--start", "cold", "--seed", "3", "--datum",
+                                           "fixed-control", "-o", net.string()},
+                                          true);
+                         sim.ReadAll();
+                         ASSERT_EQ(sim.Wait(), 0);
+                       }
+                       std::ofstream(cell) << CellYaml(results, 30);
+                       NotifySocket notify(dir_ / "notify");
+                       ASSERT_TRUE(notify.bound());
+
+                       // The listener first: sepadjd's first frames may still precede the
+                       // match; frames are compared by sequence.
+                       ::setenv("CYCLONEDDS_URI",
+                                ("file://" + std::string(SEPADJ_SOURCE_DIR) +
+                                 "/config/cyclonedds-loopback.xml")
+                                    .c_str(),
+                                1);
+                       ChildProcess listen({SEPADJ_CLI, "listen", "--domain", "86", "--prefix",
+                                            "sepadj_", "--format", "jsonl", "--count", "10",
+                                            "--timeout", "60"});
+                       ::setenv("NOTIFY_SOCKET", (dir_ / "notify").c_str(), 1);
+                       ::setenv("WATCHDOG_USEC", "400000", 1);
+                       ChildProcess daemon({SEPADJD, "--config", cell.string(), "--network-source",
+                                            net.string(), "--rate-hz", "50", "--noise-px", "0.05"},
+                                           /*capture_stderr=*/true);
+                       ::unsetenv("NOTIFY_SOCKET");
+                       ::unsetenv("WATCHDOG_USEC");
+                       ASSERT_GT(daemon.pid(), 0);
+
+                       EXPECT_TRUE(notify.WaitFor("READY=1"));
+                       EXPECT_TRUE(notify.WaitFor("WATCHDOG=1"));
+                       EXPECT_TRUE(notify.WaitFor("STATUS="));
+                       const std::vector<std::string> received = SplitLines(listen.ReadAll());
+                       EXPECT_EQ(listen.Wait(), 0);
+
+                       // A changed, valid configuration: RELOADING=1, then READY=1.
+                       std::ofstream(cell) << CellYaml(results, 25);
+                       ::kill(daemon.pid(), SIGHUP);
+                       EXPECT_TRUE(notify.WaitFor("RELOADING=1"));
+                       EXPECT_TRUE(notify.WaitFor("READY=1"));
+                       // An invalid one: rejected, the service keeps running (watchdog goes on).
+                       std::ofstream(cell) << "system_id: [\n";
+                       ::kill(daemon.pid(), SIGHUP);
+                       EXPECT_TRUE(notify.WaitFor("RELOADING=1"));
+                       EXPECT_TRUE(notify.WaitFor("READY=1"));
+                       EXPECT_TRUE(notify.WaitFor("WATCHDOG=1"));
+
+                       ::kill(daemon.pid(), SIGTERM);
+                       EXPECT_TRUE(notify.WaitFor("STOPPING=1"));
+                       const std::string log = daemon.ReadAll();
+                       EXPECT_EQ(daemon.Wait(), 0) << log;
+                       EXPECT_NE(log.find("configuration reloaded"), std::string::npos) << log;
+                       EXPECT_NE(log.find("reload rejected, keeping the running configuration"),
+                                 std::string::npos)
+                           << log;
+                       EXPECT_NE(log.find("YAML syntax error"), std::string::npos) << log;
+
+                       // Results file: consecutive sequences from 1; what DDS delivered is the
+                       // same, field for field (publication times differ by sink).
+                       std::map<uint64_t, nlohmann::json> by_sequence;
+                       uint64_t expected_sequence = 1;
+                       for (const std::string& line : SplitLines(ReadFile(results))) {
+                         nlohmann::json j = nlohmann::json::parse(line);
+                         EXPECT_EQ(j.at("sequence").get<uint64_t>(), expected_sequence++);
+                         EXPECT_EQ(j.at("targets").size(), 60u);
+                         j.erase("publication_time_ns");
+                         by_sequence[j.at("sequence").get<uint64_t>()] = j;
+                       }
+                       ASSERT_GE(by_sequence.size(), 10u);
+                       ASSERT_EQ(received.size(), 10u);
+                       for (const std::string& line : received) {
+                         nlohmann::json j = nlohmann::json::parse(line);
+                         j.erase("publication_time_ns");
+                         const uint64_t seq = j.at("sequence").get<uint64_t>();
+                         ASSERT_EQ(by_sequence.count(seq), 1u) << seq;
+                         EXPECT_EQ(j, by_sequence[seq]) << "sequence " << seq;
+                         EXPECT_EQ(j.at("system_id"), "demo-cell");
+                       }
+                     }
+
+                     }  // namespace
+                     }  // namespace sepadj
