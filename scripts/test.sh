@@ -1,10 +1,13 @@
 #!/usr/bin/env bash
-# Every test: installs what is missing, builds the release tree and runs all
+# Every test: installs what is missing (Debian packages, build/venv with the
+# Python cyclonedds package), builds the release tree and runs all
 # tests through ctest, checks formatting, then builds and runs the tests
 # again under AddressSanitizer + UndefinedBehaviorSanitizer.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/install-deps.sh
+# The Python cyclonedds package for the Python subscriber's DDS test.
+bash scripts/python-venv.sh
 jobs=$(nproc)
 
 echo "== format check (clang-format, .clang-format)"

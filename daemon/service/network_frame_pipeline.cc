@@ -48,6 +48,7 @@ Result<std::unique_ptr<NetworkFramePipeline>> NetworkFramePipeline::Create(
   for (const Observation& o : p->network_.observations) p->observed_uv_.push_back(o.uv);
   p->residual_sq_.assign(p->network_.points.size(), 0.0);
   p->point_outlier_.assign(p->network_.points.size(), false);
+  p->ray_count_.assign(p->network_.points.size(), 0);
   p->frame_.Reserve(p->network_.points.size(), p->network_.cameras.size());
   p->frame_.targets.resize(p->network_.points.size());
   p->frame_.poses.resize(p->network_.cameras.size());
@@ -83,11 +84,13 @@ const output::FrameOutput& NetworkFramePipeline::SolveFrame(uint64_t sequence,
 
   std::fill(residual_sq_.begin(), residual_sq_.end(), 0.0);
   std::fill(point_outlier_.begin(), point_outlier_.end(), false);
+  std::fill(ray_count_.begin(), ray_count_.end(), 0);
   for (size_t i = 0; i < network_.observations.size(); ++i) {
     const ObservationSolution& os = s.observations[i];
     if (!os.used) continue;
     const int p = network_.observations[i].point;
     residual_sq_[p] += os.residual_px.squaredNorm();
+    ++ray_count_[p];
     if (os.outlier) point_outlier_[p] = true;
   }
   output::FrameOutput& f = frame_;
@@ -99,18 +102,26 @@ const output::FrameOutput& NetworkFramePipeline::SolveFrame(uint64_t sequence,
     const PointSolution& ps = s.points[i];
     output::TargetOutput& t = f.targets[i];
     t.id = point.id;
-    t.rays = static_cast<uint16_t>(ps.rays);
     t.flags = point.is_control ? output::kTargetControl : 0;
     if (point_outlier_[i]) t.flags |= output::kTargetOutlierRays;
+    const int rays = ray_count_[i];
+    t.rays = static_cast<uint16_t>(rays);
+    const float rms = rays > 0 ? static_cast<float>(std::sqrt(residual_sq_[i] / (2.0 * rays))) : 0;
+    if (point.is_control && point.control.AllFixed()) {
+      // Part of the datum: its coordinates are the control values, held.
+      t.xyz = point.control.xyz;
+      t.covariance.setZero();
+      t.rms_px = rms;
+      continue;
+    }
     const bool finite = point.xyz.allFinite() && ps.covariance.allFinite();
-    if (ps.rays < 2) t.flags |= output::kTargetTooFewRays;
+    if (rays < 2) t.flags |= output::kTargetTooFewRays;
     if (ps.flagged || !finite) t.flags |= output::kTargetIllConditioned;
-    if (ps.rays >= 2 && !ps.flagged && finite) {
+    if (rays >= 2 && !ps.flagged && finite) {
       t.flags |= output::kTargetMeasured;
       t.xyz = point.xyz;
       t.covariance = ps.covariance;
-      // Two coordinates per ray.
-      t.rms_px = static_cast<float>(std::sqrt(residual_sq_[i] / (2.0 * ps.rays)));
+      t.rms_px = rms;  // over both coordinates of every ray
     } else {
       // Never a number pretending to be a measurement.
       t.xyz.setZero();

@@ -62,6 +62,7 @@ class NetworkFramePipeline {
   std::normal_distribution<double> noise_{0.0, 1.0};
   std::vector<double> residual_sq_;  // per point
   std::vector<bool> point_outlier_;
+  std::vector<int> ray_count_;  // used observations per point
   output::FrameOutput frame_;
   std::vector<Rigid3> last_poses_;
 };

@@ -257,5 +257,29 @@ TEST(DdsPython, CyclonePackageSubscriberDecodesFrames) {
   }
 }
 
+// The generic tool of the Python package decodes our topics without our
+// IDL: the type comes from the writer by XTypes type discovery.
+TEST(DdsPython, GenericSubscribeToolDecodesWithoutOurIdl) {
+  const std::string tool = std::string(SEPADJ_SOURCE_DIR) + "/build/venv/bin/cyclonedds";
+  if (::access(tool.c_str(), X_OK) != 0) {
+    GTEST_SKIP() << tool << " missing: run scripts/python-venv.sh";
+  }
+  Publisher pub(Config(88));
+  ASSERT_TRUE(pub.dds);
+  ChildProcess subscribe({tool, "subscribe", "sepadjtest_targets", "-i", "88",
+                          "--suppress-progress-bar", "--color", "none"},
+                         /*capture_stderr=*/true);
+  ASSERT_TRUE(WaitFor([&] { return pub.dds->MatchedTargetReaders() >= 1; }))
+      << subscribe.ReadUntil("never", 0);
+  ASSERT_TRUE(pub.queue->TryPush(MakeFrame(31, 2)));
+  const std::string out = subscribe.ReadUntil("frame_sequence=31", 30000);
+  subscribe.Kill();
+  subscribe.Wait();
+  EXPECT_NE(out.find("TargetFrame("), std::string::npos) << out;
+  EXPECT_NE(out.find("system_id='test-cell'"), std::string::npos) << out;
+  EXPECT_NE(out.find("frame_sequence=31"), std::string::npos) << out;
+  EXPECT_NE(out.find("id=1001"), std::string::npos) << out;
+}
+
 }  // namespace
 }  // namespace sepadj

@@ -82,6 +82,31 @@ TEST_F(SepadjdTest, CheckConfigReportsEveryProblemAndFails) {
                 "'0'\n");
 }
 
+TEST_F(SepadjdTest, SystemdUnitVerifiesAndIsHardened) {
+  const char* analyze = "/usr/bin/systemd-analyze";
+  if (::access(analyze, X_OK) != 0) GTEST_SKIP() << "no systemd-analyze";
+  // The shipped unit, with the binary of this build in place of /usr/sbin.
+  std::string unit = ReadFile(std::string(SEPADJ_SOURCE_DIR) + "/systemd/sepadj.service");
+  for (size_t at; (at = unit.find("/usr/sbin/sepadjd")) != std::string::npos;) {
+    unit.replace(at, 17, SEPADJD);
+  }
+  const fs::path path = dir_ / "sepadj.service";
+  std::ofstream(path) << unit;
+  ChildProcess verify({analyze, "verify", path.string()}, /*capture_stderr=*/true);
+  const std::string verify_out = verify.ReadAll();
+  EXPECT_EQ(verify.Wait(), 0) << verify_out;
+  EXPECT_EQ(verify_out, "");
+  ChildProcess security({analyze, "security", "--offline=true", "--no-pager", path.string()},
+                        /*capture_stderr=*/true);
+  const std::string report = security.ReadAll();
+  security.Wait();
+  const std::string key = "Overall exposure level for sepadj.service: ";
+  const size_t at = report.find(key);
+  ASSERT_NE(at, std::string::npos) << report;
+  const double exposure = std::stod(report.substr(at + key.size()));
+  EXPECT_LE(exposure, 2.0) << report;
+}
+
 TEST_F(SepadjdTest, WithoutFrameSourceSaysSoAndFails) {
   ChildProcess run({SEPADJD, "--config", std::string(SEPADJ_SOURCE_DIR) + "/config/demo.yaml"},
                    /*capture_stderr=*/true);

@@ -5,6 +5,7 @@
 #pragma once
 
 #include <fcntl.h>
+#include <poll.h>
 #include <signal.h>
 #include <spawn.h>
 #include <sys/wait.h>
@@ -59,6 +60,24 @@ class ChildProcess {
     }
     return text;
   }
+  // Reads until the output so far contains `text` or `timeout_ms` passed
+  // (a bound against hanging); returns the output so far.
+  std::string ReadUntil(const std::string& text, int timeout_ms) {
+    for (int waited = 0; waited < timeout_ms && partial_.find(text) == std::string::npos;) {
+      pollfd p{fd_, POLLIN, 0};
+      if (::poll(&p, 1, 100) <= 0) {
+        waited += 100;
+        continue;
+      }
+      char buffer[4096];
+      const ssize_t n = ::read(fd_, buffer, sizeof buffer);
+      if (n <= 0) break;
+      partial_.append(buffer, static_cast<size_t>(n));
+    }
+    return partial_;
+  }
+  void Kill(int signal = SIGTERM) { ::kill(pid_, signal); }
+
   // Exit code, or 128 + signal.
   int Wait() {
     int status = 0;
@@ -71,6 +90,7 @@ class ChildProcess {
   pid_t pid_ = -1;
   int fd_ = -1;
   bool waited_ = false;
+  std::string partial_;
 };
 
 inline std::vector<std::string> SplitLines(const std::string& text) {
