@@ -34,6 +34,9 @@ install(FILES ${PROJECT_SOURCE_DIR}/systemd/sepadj-tmpfiles.conf DESTINATION lib
         RENAME sepadj.conf)
 install(FILES ${PROJECT_SOURCE_DIR}/config/demo.yaml ${PROJECT_SOURCE_DIR}/config/example-cell.yaml
               ${PROJECT_SOURCE_DIR}/config/cyclonedds-loopback.xml
+              ${PROJECT_SOURCE_DIR}/config/example-control.csv
+        DESTINATION ${CMAKE_INSTALL_DATADIR}/sepadj/config)
+install(DIRECTORY ${PROJECT_SOURCE_DIR}/config/calibration
         DESTINATION ${CMAKE_INSTALL_DATADIR}/sepadj/config)
 install(FILES ${PROJECT_SOURCE_DIR}/tools/python/subscribe_targets.py
         DESTINATION ${CMAKE_INSTALL_DATADIR}/sepadj/python)
