@@ -1,5 +1,5 @@
 cmake_minimum_required(VERSION 3.25)
-project(sepadj VERSION 0.1.0 LANGUAGES CXX)
+project(sepadj VERSION 0.1.0 LANGUAGES CXX C)  # C: the idlc-generated type support
 
 # Layers, bottom to top (each may depend only on those above it in this list):
 #   core     pure computation: Eigen, OpenCV, nlohmann-json, spdlog
@@ -46,6 +46,10 @@ find_package(ZLIB REQUIRED)
 # libaravis-0.8's .pc requires libusb-1.0's (libusb-1.0-0-dev).
 pkg_check_modules(ARAVIS REQUIRED IMPORTED_TARGET aravis-0.8)
 pkg_check_modules(LIBCAMERA REQUIRED IMPORTED_TARGET libcamera)
+# daemon/ only (core never links these):
+find_package(yaml-cpp 0.7 REQUIRED)
+find_package(CycloneDDS 0.10 REQUIRED)  # also brings idlc_generate()
+pkg_check_modules(SYSTEMD REQUIRED IMPORTED_TARGET libsystemd)
 
 add_subdirectory(core)
 add_subdirectory(drivers)
