@@ -9,6 +9,7 @@
 #include <random>
 
 #include "core/geometry/rotation.h"
+#include "core/sim/rng.h"
 
 namespace sepadj {
 namespace {
@@ -17,59 +18,6 @@ constexpr double kDegToRad = std::numbers::pi / 180.0;
 constexpr int kMinPointsPerCamera = 8;
 constexpr int kMaxRedraws = 1000;
 constexpr double kPartDepthFraction = 0.3;
-
-// Uniform and normal variates from the raw 64-bit engine output, so that a
-// seed gives the same sequence with any standard library.
-class Rng {
- public:
-  explicit Rng(uint64_t seed) : engine_(seed) {}
-
-  double Uniform() { return static_cast<double>(engine_() >> 11) * 0x1.0p-53; }
-  double Uniform(double lo, double hi) { return lo + (hi - lo) * Uniform(); }
-  bool Bernoulli(double p) { return Uniform() < p; }
-
-  // Marsaglia's polar method.
-  double Normal() {
-    if (has_spare_) {
-      has_spare_ = false;
-      return spare_;
-    }
-    double a, b, s;
-    do {
-      a = Uniform(-1.0, 1.0);
-      b = Uniform(-1.0, 1.0);
-      s = a * a + b * b;
-    } while (s >= 1.0 || s == 0.0);
-    const double f = std::sqrt(-2.0 * std::log(s) / s);
-    spare_ = b * f;
-    has_spare_ = true;
-    return a * f;
-  }
-  Eigen::Vector3d Normal3(double sigma) {
-    const double x = Normal(), y = Normal(), z = Normal();
-    return sigma * Eigen::Vector3d(x, y, z);
-  }
-
-  // Uniform integer in [0, n), unbiased.
-  uint64_t Below(uint64_t n) {
-    const uint64_t limit =
-        std::numeric_limits<uint64_t>::max() - std::numeric_limits<uint64_t>::max() % n;
-    uint64_t r;
-    do {
-      r = engine_();
-    } while (r >= limit);
-    return r % n;
-  }
-  template <class T>
-  void Shuffle(std::vector<T>* v) {
-    for (size_t i = v->size(); i > 1; --i) std::swap((*v)[i - 1], (*v)[Below(i)]);
-  }
-
- private:
-  std::mt19937_64 engine_;
-  bool has_spare_ = false;
-  double spare_ = 0;
-};
 
 Error Invalid(const std::string& what) { return Error{"simulation options: " + what}; }
 
