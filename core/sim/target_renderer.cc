@@ -399,7 +399,8 @@ Result<TargetField> MakeTargetField(const TargetFieldOptions& o) {
   const int rows = std::max(1, (cells + cols - 1) / cols);
   const double cell_w = inner_w / cols, cell_h = inner_h / rows;
   // Half of the largest thing drawn in a cell: a target, or a 14 px bar.
-  const double half_extent = std::max(o.max_diameter_px / 2, 14.0);
+  const double half_extent =
+      std::max(o.max_diameter_px / 2, o.elongated + o.crosses > 0 ? 14.0 : 0.0);
   const double jitter_w = cell_w / 2 - half_extent - kCellMarginPx;
   const double jitter_h = cell_h / 2 - half_extent - kCellMarginPx;
   if (cells > 0 && (jitter_w < 0 || jitter_h < 0)) {

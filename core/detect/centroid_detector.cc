@@ -1,0 +1,701 @@
+#include "core/detect/centroid_detector.h"
+
+#include <Eigen/Dense>
+#include <algorithm>
+#include <cmath>
+#include <cstdio>
+#include <numbers>
+#include <string>
+
+namespace sepadj {
+namespace {
+
+constexpr int kBlock = 64;  // pixels skipped at once when their maximum is below the threshold
+
+std::string Num(double x) {
+  char buffer[32];
+  std::snprintf(buffer, sizeof buffer, "%g", x);
+  return buffer;
+}
+
+// Maximum of n pixels; written so that GCC vectorises it (no early exit).
+template <class Pixel>
+inline int BlockMax(const Pixel* p, int n) {
+  Pixel m = 0;
+  for (int i = 0; i < n; ++i) m = p[i] > m ? p[i] : m;
+  return m;
+}
+
+// sum_{x=a}^{b} x^k for k = 1, 2, 3 (polynomial identities, valid for any integers).
+inline double Sum1(double n) { return n * (n + 1) / 2; }
+inline double Sum2(double n) { return n * (n + 1) * (2 * n + 1) / 6; }
+inline double Sum3(double n) { return Sum1(n) * Sum1(n); }
+
+float Median(float* begin, float* end) {
+  float* mid = begin + (end - begin) / 2;
+  std::nth_element(begin, mid, end);
+  return *mid;
+}
+
+}  // namespace
+
+std::string_view RejectReasonName(RejectReason reason) {
+  switch (reason) {
+    case RejectReason::kTooSmall:
+      return "too_small";
+    case RejectReason::kTooLarge:
+      return "too_large";
+    case RejectReason::kBorder:
+      return "border";
+    case RejectReason::kSaturated:
+      return "saturated";
+    case RejectReason::kElongated:
+      return "elongated";
+    case RejectReason::kLowFill:
+      return "low_fill";
+    case RejectReason::kAsymmetric:
+      return "asymmetric";
+    case RejectReason::kLowContrast:
+      return "low_contrast";
+    case RejectReason::kCount:
+      break;
+  }
+  return "unknown";
+}
+
+Status DetectorOptions::Validate() const {
+  auto bad = [](const std::string& what) { return Status(Error{"detector options: " + what}); };
+  if (tile_px < 16 || tile_px > 1024) {
+    return bad("tile_px " + std::to_string(tile_px) + ": must be 16..1024");
+  }
+  if (background_step < 1 || background_step > tile_px / 2) {
+    return bad("background_step " + std::to_string(background_step) + ": must be 1..tile_px/2");
+  }
+  if (!(threshold_sigmas > 0))
+    return bad("threshold_sigmas " + Num(threshold_sigmas) + ": must be > 0");
+  if (!(min_threshold_dn >= 0))
+    return bad("min_threshold_dn " + Num(min_threshold_dn) + ": must be >= 0");
+  if (min_area_px < 1) return bad("min_area_px " + std::to_string(min_area_px) + ": must be >= 1");
+  if (max_area_px < min_area_px) {
+    return bad("max_area_px " + std::to_string(max_area_px) + ": must be >= min_area_px");
+  }
+  if (!(max_aspect >= 1)) return bad("max_aspect " + Num(max_aspect) + ": must be >= 1");
+  if (!(min_fill >= 0 && min_fill <= 1))
+    return bad("min_fill " + Num(min_fill) + ": must be in [0, 1]");
+  if (!(max_asymmetry >= 0)) return bad("max_asymmetry " + Num(max_asymmetry) + ": must be >= 0");
+  if (max_saturated_px < 0) return bad("max_saturated_px: must be >= 0");
+  if (!(min_contrast_dn >= 0))
+    return bad("min_contrast_dn " + Num(min_contrast_dn) + ": must be >= 0");
+  if (!(aperture_margin_px >= 0 && aperture_margin_px <= 20)) {
+    return bad("aperture_margin_px " + Num(aperture_margin_px) + ": must be in [0, 20]");
+  }
+  if (centroid_iterations < 1 || centroid_iterations > 20) {
+    return bad("centroid_iterations " + std::to_string(centroid_iterations) + ": must be 1..20");
+  }
+  if (!(electrons_per_dn >= 0))
+    return bad("electrons_per_dn " + Num(electrons_per_dn) + ": must be >= 0");
+  if (!(search_px > 0)) return bad("search_px " + Num(search_px) + ": must be > 0");
+  if (full_frame_interval < 1) return bad("full_frame_interval: must be >= 1");
+  if (max_runs < 1 || max_blobs < 1 || max_detections < 1) return bad("capacities must be >= 1");
+  return Status::Ok();
+}
+
+Result<CentroidDetector> CentroidDetector::Create(const DetectorOptions& options, int width,
+                                                  int height) {
+  if (Status s = options.Validate(); !s.ok()) return Error{s.message()};
+  if (width < 1 || height < 1 || width > 65535 || height > 65535) {
+    return Error{"detector: frame size " + std::to_string(width) + " x " + std::to_string(height) +
+                 ": must be 1..65535 px each"};
+  }
+  return CentroidDetector(options, width, height);
+}
+
+CentroidDetector::CentroidDetector(const DetectorOptions& options, int width, int height)
+    : options_(options), width_(width), height_(height) {
+  tiles_x_ = (width + options.tile_px - 1) / options.tile_px;
+  tiles_y_ = (height + options.tile_px - 1) / options.tile_px;
+  const size_t tiles = static_cast<size_t>(tiles_x_) * tiles_y_;
+  tile_level_.resize(tiles);
+  tile_noise_.resize(tiles);
+  tile_threshold_.resize(tiles);
+  tile_threshold_int_.resize(tiles);
+  tile_scratch_.resize(2 * tiles + 32);
+  const int per_side = (options.tile_px + options.background_step - 1) / options.background_step;
+  samples_.resize(static_cast<size_t>(per_side) * per_side + 1);
+  runs_.resize(options.max_runs);
+  run_blob_.resize(options.max_runs);
+  blobs_.resize(options.max_blobs);
+  detections_.resize(options.max_detections);
+}
+
+Status CentroidDetector::CheckFrame(const ImageView& frame) const {
+  if (!frame.IsConsistent()) {
+    return Error{"detector: inconsistent frame view (null data, size, stride or bit depth)"};
+  }
+  if (frame.width != width_ || frame.height != height_) {
+    return Error{"detector: frame is " + std::to_string(frame.width) + " x " +
+                 std::to_string(frame.height) + ", the detector was sized for " +
+                 std::to_string(width_) + " x " + std::to_string(height_)};
+  }
+  return Status::Ok();
+}
+
+double CentroidDetector::ThresholdAt(int u, int v) const {
+  const int tx = std::clamp(u / options_.tile_px, 0, tiles_x_ - 1);
+  const int ty = std::clamp(v / options_.tile_px, 0, tiles_y_ - 1);
+  return tile_threshold_[static_cast<size_t>(ty) * tiles_x_ + tx];
+}
+
+double CentroidDetector::BackgroundAt(int u, int v) const {
+  const int tx = std::clamp(u / options_.tile_px, 0, tiles_x_ - 1);
+  const int ty = std::clamp(v / options_.tile_px, 0, tiles_y_ - 1);
+  return tile_level_[static_cast<size_t>(ty) * tiles_x_ + tx];
+}
+
+template <class Pixel>
+void CentroidDetector::EstimateBackground(const ImageView& frame) {
+  const int tile = options_.tile_px, step = options_.background_step;
+  const size_t tiles = tile_level_.size();
+  float* raw_level = tile_scratch_.data();
+  float* raw_noise = raw_level + tiles;
+  for (int ty = 0; ty < tiles_y_; ++ty) {
+    for (int tx = 0; tx < tiles_x_; ++tx) {
+      const int u0 = tx * tile, u1 = std::min(width_, u0 + tile);
+      const int v0 = ty * tile, v1 = std::min(height_, v0 + tile);
+      const int su = u0 + std::min(step / 2, u1 - u0 - 1),
+                sv = v0 + std::min(step / 2, v1 - v0 - 1);
+      int n = 0;
+      for (int v = sv; v < v1; v += step) {
+        const Pixel* row = reinterpret_cast<const Pixel*>(frame.data + v * frame.stride_bytes);
+        for (int u = su; u < u1; u += step) samples_[n++] = row[u];
+      }
+      // Median and MAD, then mean and std of the samples within 4 robust
+      // sigma of the median (targets and glints stay out).
+      uint16_t* s = samples_.data();
+      std::nth_element(s, s + n / 2, s + n);
+      const int median = s[n / 2];
+      for (int i = 0; i < n; ++i) s[i] = static_cast<uint16_t>(std::abs(s[i] - median));
+      std::nth_element(s, s + n / 2, s + n);
+      const double robust = std::max(1.4826 * s[n / 2], 0.5);
+      const double lo = median - std::max(4 * robust, 2.0), hi = median + std::max(4 * robust, 2.0);
+      double sum = 0, sum2 = 0;
+      int count = 0;
+      for (int v = sv; v < v1; v += step) {
+        const Pixel* row = reinterpret_cast<const Pixel*>(frame.data + v * frame.stride_bytes);
+        for (int u = su; u < u1; u += step) {
+          const double x = row[u];
+          if (x >= lo && x <= hi) {
+            sum += x;
+            sum2 += x * x;
+            ++count;
+          }
+        }
+      }
+      const size_t t = static_cast<size_t>(ty) * tiles_x_ + tx;
+      const double mean = count > 0 ? sum / count : median;
+      raw_level[t] = static_cast<float>(mean);
+      raw_noise[t] = static_cast<float>(
+          count > 1 ? std::sqrt(std::max(0.0, sum2 / count - mean * mean)) : robust);
+    }
+  }
+  // 3x3 median over the tiles (a tile filled by a large target takes its
+  // neighbours' values).
+  float window[9];
+  for (int ty = 0; ty < tiles_y_; ++ty) {
+    for (int tx = 0; tx < tiles_x_; ++tx) {
+      for (int which = 0; which < 2; ++which) {
+        const float* raw = which == 0 ? raw_level : raw_noise;
+        int n = 0;
+        for (int dy = -1; dy <= 1; ++dy) {
+          for (int dx = -1; dx <= 1; ++dx) {
+            const int x = tx + dx, y = ty + dy;
+            if (x >= 0 && y >= 0 && x < tiles_x_ && y < tiles_y_) {
+              window[n++] = raw[static_cast<size_t>(y) * tiles_x_ + x];
+            }
+          }
+        }
+        const float m = Median(window, window + n);
+        (which == 0 ? tile_level_ : tile_noise_)[static_cast<size_t>(ty) * tiles_x_ + tx] = m;
+      }
+    }
+  }
+  float* copy = tile_scratch_.data();
+  std::copy(tile_level_.begin(), tile_level_.end(), copy);
+  const float global_level = Median(copy, copy + tiles);
+  std::copy(tile_noise_.begin(), tile_noise_.end(), copy);
+  const float global_noise = Median(copy, copy + tiles);
+  if (options_.threshold_mode == ThresholdMode::kGlobal) {
+    std::fill(tile_level_.begin(), tile_level_.end(), global_level);
+    std::fill(tile_noise_.begin(), tile_noise_.end(), global_noise);
+  }
+  for (size_t t = 0; t < tiles; ++t) {
+    const double threshold = tile_level_[t] + std::max(options_.threshold_sigmas * tile_noise_[t],
+                                                       options_.min_threshold_dn);
+    tile_threshold_[t] = static_cast<float>(threshold);
+    // pixel > threshold  <=>  pixel > floor(threshold) for integer pixels.
+    tile_threshold_int_[t] = static_cast<int32_t>(std::floor(threshold));
+  }
+  std::copy(tile_threshold_.begin(), tile_threshold_.end(), copy);
+  summary_.background_dn = global_level;
+  summary_.noise_dn = global_noise;
+  summary_.threshold_dn = Median(copy, copy + tiles);
+  have_background_ = true;
+}
+
+template <class Pixel>
+bool CentroidDetector::ScanRuns(const ImageView& frame, int u0, int v0, int u1, int v1) {
+  run_count_ = 0;
+  Run* runs = runs_.data();
+  const int capacity = options_.max_runs;
+  auto find = [runs](int32_t i) {
+    while (runs[i].parent != i) {
+      runs[i].parent = runs[runs[i].parent].parent;  // path halving
+      i = runs[i].parent;
+    }
+    return i;
+  };
+  int prev_begin = 0, prev_end = 0;
+  const int tile = options_.tile_px;
+  for (int v = v0; v <= v1; ++v) {
+    const Pixel* row = reinterpret_cast<const Pixel*>(frame.data + v * frame.stride_bytes);
+    const int32_t* thresholds =
+        tile_threshold_int_.data() + static_cast<size_t>(v / tile) * tiles_x_;
+    const int cur_begin = run_count_;
+    int p = prev_begin;  // first previous-row run that may touch the next run
+    bool open = false;
+    int start = 0, peak = 0, peak_x = 0, saturated = 0;
+    const int max_value = frame.MaxValue();
+    bool ok = true;
+    auto close = [&](int end) {
+      if (run_count_ == capacity) {
+        ok = false;
+        return;
+      }
+      const int32_t id = run_count_++;
+      runs[id] = Run{v, start, end, id, peak, peak_x, saturated};
+      while (p < prev_end && runs[p].x1 + 1 < start) ++p;
+      for (int q = p; q < prev_end && runs[q].x0 <= end + 1; ++q) {
+        const int32_t a = find(q), b = find(id);
+        if (a != b) {
+          if (a < b) {
+            runs[b].parent = a;
+          } else {
+            runs[a].parent = b;
+          }
+        }
+      }
+      open = false;
+    };
+    for (int s = u0; s <= u1 && ok;) {
+      const int seg_end = std::min(u1, (s / tile + 1) * tile - 1);
+      const int t = thresholds[s / tile];
+      for (int b = s; b <= seg_end && ok;) {
+        const int n = std::min(kBlock, seg_end - b + 1);
+        if (BlockMax(row + b, n) <= t) {
+          if (open) close(b - 1);
+          b += n;
+          continue;
+        }
+        for (int u = b; u < b + n; ++u) {
+          const int x = row[u];
+          if (x > t) {
+            if (!open) {
+              open = true;
+              start = u;
+              peak = x;
+              peak_x = u;
+              saturated = 0;
+            } else if (x > peak) {
+              peak = x;
+              peak_x = u;
+            }
+            saturated += x >= max_value;
+          } else if (open) {
+            close(u - 1);
+            if (!ok) break;
+          }
+        }
+        b += n;
+      }
+      s = seg_end + 1;
+    }
+    if (open && ok) close(u1);
+    if (!ok) return false;
+    prev_begin = cur_begin;
+    prev_end = run_count_;
+  }
+  return true;
+}
+
+void CentroidDetector::LabelBlobs() {
+  blob_count_ = 0;
+  Run* runs = runs_.data();
+  for (int i = 0; i < run_count_; ++i) {
+    int32_t r = i;
+    while (runs[r].parent != r) r = runs[r].parent;
+    runs[i].parent = r;  // full compression: roots come first in raster order
+    int b;
+    if (r == i) {
+      if (blob_count_ == options_.max_blobs) {
+        summary_.overflow = true;
+        run_blob_[i] = -1;
+        continue;
+      }
+      b = blob_count_++;
+      blobs_[b] = Blob{};
+      Blob& blob = blobs_[b];
+      blob.x0 = runs[i].x0;
+      blob.x1 = runs[i].x1;
+      blob.y0 = blob.y1 = runs[i].y;
+      blob.ox = runs[i].x0;
+      blob.oy = runs[i].y;
+    } else {
+      b = run_blob_[r];
+      if (b < 0) {
+        run_blob_[i] = -1;
+        continue;
+      }
+    }
+    run_blob_[i] = b;
+    Blob& blob = blobs_[b];
+    const Run& run = runs[i];
+    const int n = run.x1 - run.x0 + 1;
+    blob.area += n;
+    ++blob.runs;
+    blob.x0 = std::min(blob.x0, run.x0);
+    blob.x1 = std::max(blob.x1, run.x1);
+    blob.y1 = std::max(blob.y1, run.y);
+    if (run.peak > blob.peak) {
+      blob.peak = run.peak;
+      blob.peak_x = run.peak_x;
+      blob.peak_y = run.y;
+    }
+    blob.saturated += run.saturated;
+    const double a = run.x0 - blob.ox, e = run.x1 - blob.ox, y = run.y - blob.oy;
+    const double s1 = Sum1(e) - Sum1(a - 1), s2 = Sum2(e) - Sum2(a - 1), s3 = Sum3(e) - Sum3(a - 1);
+    blob.m[0] += s1;
+    blob.m[1] += n * y;
+    blob.m[2] += s2;
+    blob.m[3] += y * s1;
+    blob.m[4] += n * y * y;
+    blob.m[5] += s3;
+    blob.m[6] += y * s2;
+    blob.m[7] += y * y * s1;
+    blob.m[8] += n * y * y * y;
+  }
+}
+
+namespace {
+
+struct Shape {
+  Eigen::Vector2d centroid;
+  double aspect = 1, fill = 1, asymmetry = 0;
+};
+
+// Shape of a blob from its (weighted) moment sums about an origin:
+// [x, y, xx, xy, yy, xxx, xxy, xyy, yyy]; `pixel_variance` is 1/12 for a
+// binary blob (each pixel a unit square), 0 for an intensity image.
+Shape MomentShape(double area, const std::array<double, 9>& m, double pixel_variance) {
+  const double ia = 1.0 / area;
+  const double mx = m[0] * ia, my = m[1] * ia;
+  const double exx = m[2] * ia, exy = m[3] * ia, eyy = m[4] * ia;
+  // Each pixel is a unit square: its own extent adds 1/12 to the variances.
+  const double cxx = exx - mx * mx + pixel_variance, cyy = eyy - my * my + pixel_variance;
+  const double cxy = exy - mx * my;
+  const double m30 = m[5] * ia - 3 * mx * exx + 2 * mx * mx * mx;
+  const double m21 = m[6] * ia - 2 * mx * exy - my * exx + 2 * mx * mx * my;
+  const double m12 = m[7] * ia - 2 * my * exy - mx * eyy + 2 * my * my * mx;
+  const double m03 = m[8] * ia - 3 * my * eyy + 2 * my * my * my;
+  const double half_trace = 0.5 * (cxx + cyy);
+  const double root = std::sqrt(0.25 * (cxx - cyy) * (cxx - cyy) + cxy * cxy);
+  const double l1 = half_trace + root, l2 = std::max(half_trace - root, 1e-12);
+  const double theta = 0.5 * std::atan2(2 * cxy, cxx - cyy);
+  const double c = std::cos(theta), s = std::sin(theta);
+  const double g1 = c * c * c * m30 + 3 * c * c * s * m21 + 3 * c * s * s * m12 + s * s * s * m03;
+  const double g2 = -s * s * s * m30 + 3 * s * s * c * m21 - 3 * s * c * c * m12 + c * c * c * m03;
+  Shape shape;
+  shape.centroid = {mx, my};
+  shape.aspect = std::sqrt(l1 / l2);
+  shape.fill = area / (4 * std::numbers::pi * std::sqrt(l1 * l2));
+  shape.asymmetry = std::hypot(g1 / std::pow(l1, 1.5), g2 / std::pow(l2, 1.5));
+  return shape;
+}
+
+Shape BlobShape(double area, const std::array<double, 9>& m, double ox, double oy) {
+  Shape shape = MomentShape(area, m, 1.0 / 12);
+  shape.centroid += Eigen::Vector2d(ox, oy);
+  return shape;
+}
+
+}  // namespace
+
+template <class Pixel>
+bool CentroidDetector::Measure(const ImageView& frame, const Blob& blob, Detection* out) {
+  const Shape shape = BlobShape(blob.area, blob.m, blob.ox, blob.oy);
+  const double radius = std::sqrt(blob.area / std::numbers::pi) + options_.aperture_margin_px;
+  const double ring_in = radius + 1.0, ring_out = radius + 3.0;
+  Eigen::Vector2d c = shape.centroid;
+  // Everything read must be inside the frame, for the first and any later
+  // centre (which moves by well under a pixel).
+  const double reach = ring_out + 1.5;
+  if (c.x() - reach < 0 || c.y() - reach < 0 || c.x() + reach > width_ - 1 ||
+      c.y() + reach > height_ - 1) {
+    Reject(RejectReason::kBorder);
+    return false;
+  }
+  auto pixel = [&frame](int u, int v) -> double {
+    return reinterpret_cast<const Pixel*>(frame.data + v * frame.stride_bytes)[u];
+  };
+  // Local background: a plane (or level) fitted to the annulus
+  // ring_in < r <= ring_out, twice, the second time without the pixels that
+  // the first fit leaves above 4 noise (a neighbour's light).
+  const double noise = std::max(
+      static_cast<double>(
+          tile_noise_[static_cast<size_t>(
+                          std::clamp(static_cast<int>(c.y()) / options_.tile_px, 0, tiles_y_ - 1)) *
+                          tiles_x_ +
+                      std::clamp(static_cast<int>(c.x()) / options_.tile_px, 0, tiles_x_ - 1)]),
+      0.3);
+  Eigen::Vector3d plane(BackgroundAt(static_cast<int>(c.x()), static_cast<int>(c.y())), 0, 0);
+  const int bu0 = static_cast<int>(std::floor(c.x() - ring_out)),
+            bu1 = static_cast<int>(std::ceil(c.x() + ring_out));
+  const int bv0 = static_cast<int>(std::floor(c.y() - ring_out)),
+            bv1 = static_cast<int>(std::ceil(c.y() + ring_out));
+  for (int pass = 0; pass < 2; ++pass) {
+    Eigen::Matrix3d n = Eigen::Matrix3d::Zero();
+    Eigen::Vector3d rhs = Eigen::Vector3d::Zero();
+    for (int v = bv0; v <= bv1; ++v) {
+      const double dy = v - c.y();
+      for (int u = bu0; u <= bu1; ++u) {
+        const double dx = u - c.x();
+        const double r2 = dx * dx + dy * dy;
+        if (r2 <= ring_in * ring_in || r2 > ring_out * ring_out) continue;
+        const double x = pixel(u, v);
+        if (pass == 1 && x - (plane[0] + plane[1] * dx + plane[2] * dy) > 4 * noise) continue;
+        const Eigen::Vector3d a(1, dx, dy);
+        n.noalias() += a * a.transpose();
+        rhs.noalias() += a * x;
+      }
+    }
+    if (n(0, 0) < 8) {
+      Reject(RejectReason::kBorder);  // no background around it to speak of
+      return false;
+    }
+    if (options_.background_plane) {
+      plane = n.ldlt().solve(rhs);
+    } else {
+      plane = Eigen::Vector3d(rhs[0] / n(0, 0), 0, 0);
+    }
+  }
+  const Eigen::Vector2d plane_origin = c;
+  const double level = plane[0];
+  if (blob.peak - level < options_.min_contrast_dn) {
+    Reject(RejectReason::kLowContrast);
+    return false;
+  }
+  const double shot = options_.electrons_per_dn > 0 ? 1.0 / options_.electrons_per_dn : 0.0;
+  const bool squared = options_.weighting == CentroidWeighting::kSquared;
+  const double peak_signal = blob.peak - level;
+  const double snr = peak_signal / std::sqrt(noise * noise + std::max(peak_signal, 0.0) * shot);
+  double flux = 0;
+  Eigen::Vector2d var_sum = Eigen::Vector2d::Zero(), slope = Eigen::Vector2d::Zero();
+  for (int it = 0; it < options_.centroid_iterations; ++it) {
+    const int u0 = static_cast<int>(std::floor(c.x() - radius - 1)),
+              u1 = static_cast<int>(std::ceil(c.x() + radius + 1));
+    const int v0 = static_cast<int>(std::floor(c.y() - radius - 1)),
+              v1 = static_cast<int>(std::ceil(c.y() + radius + 1));
+    double s0 = 0, sj = 0, sx = 0, sy = 0, vx = 0, vy = 0, dfx = 0, dfy = 0;
+    // Raw moments of a * J about the current centre, for the symmetry test.
+    double mxx = 0, mxy = 0, myy = 0, mxxx = 0, mxxy = 0, mxyy = 0, myyy = 0;
+    const double inner = radius - 0.5, outer = radius + 0.5;
+    for (int v = v0; v <= v1; ++v) {
+      const double dy = v - c.y();
+      const double py = plane[0] + plane[2] * (v - plane_origin.y());
+      for (int u = u0; u <= u1; ++u) {
+        const double dx = u - c.x();
+        const double r2 = dx * dx + dy * dy;
+        if (r2 >= outer * outer) continue;
+        const double j = pixel(u, v) - (py + plane[1] * (u - plane_origin.x()));
+        double a = 1, ramp_term = 0;
+        if (r2 > inner * inner) {
+          const double r = std::sqrt(r2);
+          a = outer - r;
+          ramp_term = 1.0 / r;
+        }
+        const double w = squared ? (j > 0 ? j * j : 0.0) : j;
+        const double dw = squared ? (j > 0 ? 2 * j : 0.0) : 1.0;
+        s0 += a * w;
+        sj += a * j;
+        const double aj = a * j, ajx = aj * dx, ajy = aj * dy;
+        mxx += ajx * dx;
+        mxy += ajx * dy;
+        myy += ajy * dy;
+        mxxx += ajx * dx * dx;
+        mxxy += ajx * dx * dy;
+        mxyy += ajx * dy * dy;
+        myyy += ajy * dy * dy;
+        sx += a * w * dx;
+        sy += a * w * dy;
+        const double var = noise * noise + (j > 0 ? j * shot : 0.0);
+        const double g = a * dw;
+        vx += g * g * dx * dx * var;
+        vy += g * g * dy * dy * var;
+        dfx += w * dx * dx * ramp_term;
+        dfy += w * dy * dy * ramp_term;
+      }
+    }
+    if (!(s0 > 0)) {
+      Reject(RejectReason::kLowContrast);
+      return false;
+    }
+    const Eigen::Vector2d step(sx / s0, sy / s0);
+    if (!(step.norm() < 2.0)) {  // a centroid that runs away: not a compact blob
+      Reject(RejectReason::kAsymmetric);
+      return false;
+    }
+    if (it + 1 == options_.centroid_iterations) {
+      // The aperture is centred on the target now: a symmetric image has no
+      // third moments here. A partly occluded disc has.
+      const std::array<double, 9> m = {sx, sy, mxx, mxy, myy, mxxx, mxxy, mxyy, myyy};
+      const double asymmetry = sj > 0 ? MomentShape(sj, m, 0.0).asymmetry : 1e9;
+      if (asymmetry > options_.max_asymmetry * std::max(1.0, 50.0 / snr)) {
+        Reject(RejectReason::kAsymmetric);
+        return false;
+      }
+    }
+    c += step;
+    var_sum = {vx, vy};
+    slope = {s0 - dfx, s0 - dfy};
+    flux = sj;
+  }
+  out->uv = c;
+  out->sigma_px = {std::sqrt(var_sum.x()) / std::abs(slope.x()),
+                   std::sqrt(var_sum.y()) / std::abs(slope.y())};
+  out->diameter_px = 2 * std::sqrt(blob.area / std::numbers::pi);
+  out->peak = blob.peak;
+  out->background =
+      plane[0] + plane[1] * (c.x() - plane_origin.x()) + plane[2] * (c.y() - plane_origin.y());
+  out->area_px = blob.area;
+  out->snr = snr;
+  out->flux = flux;
+  return true;
+}
+
+template <class Pixel>
+void CentroidDetector::MeasureBlobs(const ImageView& frame, int u0, int v0, int u1, int v1,
+                                    int prediction, const Eigen::Vector2d& eccentricity_px) {
+  summary_.blobs += blob_count_;
+  for (int b = 0; b < blob_count_; ++b) {
+    const Blob& blob = blobs_[b];
+    if (blob.area < options_.min_area_px) {
+      Reject(RejectReason::kTooSmall);
+      continue;
+    }
+    if (blob.area > options_.max_area_px) {
+      Reject(RejectReason::kTooLarge);
+      continue;
+    }
+    if (blob.x0 <= u0 || blob.y0 <= v0 || blob.x1 >= u1 || blob.y1 >= v1) {
+      Reject(RejectReason::kBorder);
+      continue;
+    }
+    if (blob.saturated > options_.max_saturated_px) {
+      Reject(RejectReason::kSaturated);
+      continue;
+    }
+    const int w = blob.x1 - blob.x0 + 1, h = blob.y1 - blob.y0 + 1;
+    if (std::max(w, h) > options_.max_aspect * std::min(w, h)) {
+      Reject(RejectReason::kElongated);
+      continue;
+    }
+    const Shape shape = BlobShape(blob.area, blob.m, blob.ox, blob.oy);
+    if (shape.aspect > options_.max_aspect) {
+      Reject(RejectReason::kElongated);
+      continue;
+    }
+    if (shape.fill < options_.min_fill) {
+      Reject(RejectReason::kLowFill);
+      continue;
+    }
+    Detection d;
+    if (!Measure<Pixel>(frame, blob, &d)) continue;
+    d.prediction = prediction;
+    d.eccentricity_px = eccentricity_px;
+    d.uv -= eccentricity_px;
+    if (prediction >= 0) {
+      // Found before through an overlapping window: report once.
+      bool seen = false;
+      for (int k = 0; k < detection_count_ && !seen; ++k) {
+        seen = (detections_[k].uv + detections_[k].eccentricity_px - (d.uv + eccentricity_px))
+                   .squaredNorm() < 1.0;
+      }
+      if (seen) continue;
+    }
+    if (detection_count_ == options_.max_detections) {
+      summary_.overflow = true;
+      return;
+    }
+    detections_[detection_count_++] = d;
+    ++summary_.accepted;
+  }
+}
+
+template <class Pixel>
+Status CentroidDetector::Process(const ImageView& frame, std::span<const Prediction> predictions,
+                                 bool full_frame) {
+  if (Status s = CheckFrame(frame); !s.ok()) return s;
+  const DetectionSummary previous = summary_;
+  summary_ = DetectionSummary{};
+  detection_count_ = 0;
+  summary_.full_frame = full_frame;
+  if (full_frame || !have_background_) {
+    EstimateBackground<Pixel>(frame);
+  } else {
+    summary_.background_dn = previous.background_dn;
+    summary_.noise_dn = previous.noise_dn;
+    summary_.threshold_dn = previous.threshold_dn;
+  }
+  if (full_frame) {
+    if (!ScanRuns<Pixel>(frame, 0, 0, width_ - 1, height_ - 1)) summary_.overflow = true;
+    summary_.runs = run_count_;
+    LabelBlobs();
+    MeasureBlobs<Pixel>(frame, 0, 0, width_ - 1, height_ - 1, -1, Eigen::Vector2d::Zero());
+    return Status::Ok();
+  }
+  for (size_t k = 0; k < predictions.size(); ++k) {
+    const Prediction& p = predictions[k];
+    const double half = p.radius_px + options_.search_px;
+    if (!p.uv.allFinite() || !(half > 0)) continue;
+    const int u0 = std::max(0, static_cast<int>(std::floor(p.uv.x() - half)));
+    const int u1 = std::min(width_ - 1, static_cast<int>(std::ceil(p.uv.x() + half)));
+    const int v0 = std::max(0, static_cast<int>(std::floor(p.uv.y() - half)));
+    const int v1 = std::min(height_ - 1, static_cast<int>(std::ceil(p.uv.y() + half)));
+    if (u0 > u1 || v0 > v1) continue;
+    ++summary_.windows;
+    if (!ScanRuns<Pixel>(frame, u0, v0, u1, v1)) summary_.overflow = true;
+    summary_.runs += run_count_;
+    LabelBlobs();
+    MeasureBlobs<Pixel>(frame, u0, v0, u1, v1, static_cast<int>(k), p.eccentricity_px);
+  }
+  return Status::Ok();
+}
+
+Status CentroidDetector::Detect(const ImageView& frame) {
+  return frame.format == PixelFormat::kMono8 ? Process<uint8_t>(frame, {}, true)
+                                             : Process<uint16_t>(frame, {}, true);
+}
+
+Status CentroidDetector::DetectWindows(const ImageView& frame,
+                                       std::span<const Prediction> predictions) {
+  return frame.format == PixelFormat::kMono8 ? Process<uint8_t>(frame, predictions, false)
+                                             : Process<uint16_t>(frame, predictions, false);
+}
+
+Status CentroidDetector::Track(const ImageView& frame, std::span<const Prediction> predictions) {
+  const bool full =
+      predictions.empty() || !have_background_ || track_calls_ % options_.full_frame_interval == 0;
+  ++track_calls_;
+  return full ? Detect(frame) : DetectWindows(frame, predictions);
+}
+
+}  // namespace sepadj
