@@ -8,5 +8,8 @@ foreach(src ${SEPADJ_TEST_SOURCES})
   target_compile_definitions(${name} PRIVATE
     SEPADJ_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
     SEPADJ_CLI="$<TARGET_FILE:sepadj>")
+  if(name MATCHES "cli")
+    add_dependencies(${name} sepadj)  # runs the CLI as a process
+  endif()
   gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 600)
 endforeach()

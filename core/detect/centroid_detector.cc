@@ -124,6 +124,7 @@ CentroidDetector::CentroidDetector(const DetectorOptions& options, int width, in
   samples_.resize(static_cast<size_t>(per_side) * per_side + 1);
   runs_.resize(options.max_runs);
   run_blob_.resize(options.max_runs);
+  run_next_.resize(options.max_runs);
   blobs_.resize(options.max_blobs);
   detections_.resize(options.max_detections);
 }
@@ -357,6 +358,10 @@ void CentroidDetector::LabelBlobs() {
       }
     }
     run_blob_[i] = b;
+    run_next_[i] = -1;
+    if (blobs_[b].last_run >= 0) run_next_[blobs_[b].last_run] = i;
+    if (blobs_[b].first_run < 0) blobs_[b].first_run = i;
+    blobs_[b].last_run = i;
     Blob& blob = blobs_[b];
     const Run& run = runs[i];
     const int n = run.x1 - run.x0 + 1;
@@ -390,6 +395,7 @@ namespace {
 struct Shape {
   Eigen::Vector2d centroid;
   double aspect = 1, fill = 1, asymmetry = 0;
+  double l1 = 1, l2 = 1, theta = 0;  // principal variances and the angle of the first axis
 };
 
 // Shape of a blob from its (weighted) moment sums about an origin:
@@ -416,6 +422,9 @@ Shape MomentShape(double area, const std::array<double, 9>& m, double pixel_vari
   Shape shape;
   shape.centroid = {mx, my};
   shape.aspect = std::sqrt(l1 / l2);
+  shape.l1 = l1;
+  shape.l2 = l2;
+  shape.theta = theta;
   shape.fill = area / (4 * std::numbers::pi * std::sqrt(l1 * l2));
   shape.asymmetry = std::hypot(g1 / std::pow(l1, 1.5), g2 / std::pow(l2, 1.5));
   return shape;
@@ -494,9 +503,74 @@ bool CentroidDetector::Measure(const ImageView& frame, const Blob& blob, Detecti
     return false;
   }
   const double shot = options_.electrons_per_dn > 0 ? 1.0 / options_.electrons_per_dn : 0.0;
-  const bool squared = options_.weighting == CentroidWeighting::kSquared;
   const double peak_signal = blob.peak - level;
   const double snr = peak_signal / std::sqrt(noise * noise + std::max(peak_signal, 0.0) * shot);
+  {
+    // Symmetry: third moments of J over the blob re-thresholded against the
+    // local background plane: the pixels of its bounding box (grown by 2)
+    // with J above the threshold step. (An aperture of the blob's size would
+    // cut an occluded disc's corners; the frame's tile threshold cuts a
+    // target asymmetrically where the background slopes.) Intensity-weighted,
+    // so that the pixelisation of the boundary, where J is near the
+    // threshold, weighs little. A blob is asymmetric when they exceed
+    // max_asymmetry by 3 of their own noise standard deviations (influence
+    // of a pixel on the k-th principal third moment: t^3 - 3 l_k t, t its
+    // coordinate along the axis).
+    const Eigen::Vector2d o = shape.centroid;
+    const double step_dn = ThresholdAt(static_cast<int>(o.x()), static_cast<int>(o.y())) -
+                           BackgroundAt(static_cast<int>(o.x()), static_cast<int>(o.y()));
+    const int su0 = std::max(0, blob.x0 - 2), su1 = std::min(width_ - 1, blob.x1 + 2);
+    const int sv0 = std::max(0, blob.y0 - 2), sv1 = std::min(height_ - 1, blob.y1 + 2);
+    auto for_each = [&](auto&& f) {
+      for (int v = sv0; v <= sv1; ++v) {
+        const double dy = v - o.y();
+        const double py = plane[0] + plane[2] * (v - plane_origin.y());
+        for (int u = su0; u <= su1; ++u) {
+          const double j = pixel(u, v) - (py + plane[1] * (u - plane_origin.x()));
+          if (j > step_dn) f(u - o.x(), dy, j);
+        }
+      }
+    };
+    std::array<double, 9> m{};
+    double sj = 0;
+    for_each([&](double dx, double dy, double j) {
+      const double jx = j * dx, jy = j * dy;
+      sj += j;
+      m[0] += jx;
+      m[1] += jy;
+      m[2] += jx * dx;
+      m[3] += jx * dy;
+      m[4] += jy * dy;
+      m[5] += jx * dx * dx;
+      m[6] += jx * dx * dy;
+      m[7] += jx * dy * dy;
+      m[8] += jy * dy * dy;
+    });
+    if (!(sj > 0)) {
+      Reject(RejectReason::kLowContrast);
+      return false;
+    }
+    const Shape image = MomentShape(sj, m, 0.0);
+    const double ca = std::cos(image.theta), sa = std::sin(image.theta);
+    const Eigen::Vector2d mean = image.centroid;
+    double n1 = 0, n2 = 0;
+    for_each([&](double dx, double dy, double j) {
+      const double var = noise * noise + (j > 0 ? j * shot : 0.0);
+      const double t1 = ca * (dx - mean.x()) + sa * (dy - mean.y());
+      const double t2 = ca * (dy - mean.y()) - sa * (dx - mean.x());
+      const double h1 = t1 * (t1 * t1 - 3 * image.l1), h2 = t2 * (t2 * t2 - 3 * image.l2);
+      n1 += var * h1 * h1;
+      n2 += var * h2 * h2;
+    });
+    const double sigma1 = std::sqrt(n1) / sj / std::pow(image.l1, 1.5);
+    const double sigma2 = std::sqrt(n2) / sj / std::pow(image.l2, 1.5);
+    const double noise_asymmetry = std::sqrt(0.5 * (sigma1 * sigma1 + sigma2 * sigma2));
+    if (image.asymmetry > options_.max_asymmetry + 3 * noise_asymmetry) {
+      Reject(RejectReason::kAsymmetric);
+      return false;
+    }
+  }
+  const bool squared = options_.weighting == CentroidWeighting::kSquared;
   double flux = 0;
   Eigen::Vector2d var_sum = Eigen::Vector2d::Zero(), slope = Eigen::Vector2d::Zero();
   for (int it = 0; it < options_.centroid_iterations; ++it) {
@@ -505,8 +579,6 @@ bool CentroidDetector::Measure(const ImageView& frame, const Blob& blob, Detecti
     const int v0 = static_cast<int>(std::floor(c.y() - radius - 1)),
               v1 = static_cast<int>(std::ceil(c.y() + radius + 1));
     double s0 = 0, sj = 0, sx = 0, sy = 0, vx = 0, vy = 0, dfx = 0, dfy = 0;
-    // Raw moments of a * J about the current centre, for the symmetry test.
-    double mxx = 0, mxy = 0, myy = 0, mxxx = 0, mxxy = 0, mxyy = 0, myyy = 0;
     const double inner = radius - 0.5, outer = radius + 0.5;
     for (int v = v0; v <= v1; ++v) {
       const double dy = v - c.y();
@@ -526,14 +598,6 @@ bool CentroidDetector::Measure(const ImageView& frame, const Blob& blob, Detecti
         const double dw = squared ? (j > 0 ? 2 * j : 0.0) : 1.0;
         s0 += a * w;
         sj += a * j;
-        const double aj = a * j, ajx = aj * dx, ajy = aj * dy;
-        mxx += ajx * dx;
-        mxy += ajx * dy;
-        myy += ajy * dy;
-        mxxx += ajx * dx * dx;
-        mxxy += ajx * dx * dy;
-        mxyy += ajx * dy * dy;
-        myyy += ajy * dy * dy;
         sx += a * w * dx;
         sy += a * w * dy;
         const double var = noise * noise + (j > 0 ? j * shot : 0.0);
@@ -552,16 +616,6 @@ bool CentroidDetector::Measure(const ImageView& frame, const Blob& blob, Detecti
     if (!(step.norm() < 2.0)) {  // a centroid that runs away: not a compact blob
       Reject(RejectReason::kAsymmetric);
       return false;
-    }
-    if (it + 1 == options_.centroid_iterations) {
-      // The aperture is centred on the target now: a symmetric image has no
-      // third moments here. A partly occluded disc has.
-      const std::array<double, 9> m = {sx, sy, mxx, mxy, myy, mxxx, mxxy, mxyy, myyy};
-      const double asymmetry = sj > 0 ? MomentShape(sj, m, 0.0).asymmetry : 1e9;
-      if (asymmetry > options_.max_asymmetry * std::max(1.0, 50.0 / snr)) {
-        Reject(RejectReason::kAsymmetric);
-        return false;
-      }
     }
     c += step;
     var_sum = {vx, vy};

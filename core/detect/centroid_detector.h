@@ -19,7 +19,10 @@
 //     union-find on runs. A pass over the runs, not the image, then gives
 //     each blob its area, bounding box, peak, saturated-pixel count and
 //     binary moments up to third order (closed forms per run).
-//  3. Filters, cheapest first, each rejection counted by reason (RejectReason).
+//  3. Filters, cheapest first, each rejection counted by reason (RejectReason):
+//     area, border contact, saturated pixels, bounding-box and moment aspect,
+//     fill of the moment ellipse, then (after the local background) contrast
+//     and symmetry (third moments, significant against their own noise).
 //  4. Centre of each surviving blob: the local background is a plane fitted
 //     to an annulus around it and subtracted, J = I - plane; then the
 //     centroid in a soft-edged circular aperture of radius
@@ -105,11 +108,12 @@ struct DetectorOptions {
   int max_area_px = 5000;   // >= min_area_px
   double max_aspect = 3.0;  // >= 1; a disc seen at 70 deg from its normal: 2.9
   double min_fill = 0.8;    // [0, 1]
-  // |normalised third moments| of the background-subtracted image in the
-  // final aperture (0 for any centrally symmetric target; 0.13-0.2 for a
-  // disc 30-50% occluded); noise alone makes some, so below a peak SNR of
-  // 50 the limit grows as 50 / SNR.
-  double max_asymmetry = 0.1;    // >= 0
+  // |normalised third moments| of the background-subtracted blob (its box,
+  // re-thresholded against the local background plane): below 0.04 for
+  // centrally symmetric targets without noise, 0.07-0.2 for a disc 30-50%
+  // occluded. A blob is rejected when its asymmetry exceeds this by 3 of its
+  // own noise standard deviations (propagated like sigma_px).
+  double max_asymmetry = 0.05;   // >= 0
   int max_saturated_px = 0;      // >= 0
   double min_contrast_dn = 8.0;  // >= 0
   // Centre and uncertainty.
@@ -198,6 +202,7 @@ class CentroidDetector {
   };
   struct Blob {
     int area = 0, runs = 0;
+    int first_run = -1, last_run = -1;   // the blob's runs, linked by run_next_
     int x0 = 0, y0 = 0, x1 = 0, y1 = 0;  // inclusive bounding box
     int peak = 0, peak_x = 0, peak_y = 0, saturated = 0;
     // Binary moments: sums of x, y, x^2, xy, y^2, x^3, x^2 y, x y^2, y^3
@@ -236,6 +241,7 @@ class CentroidDetector {
   std::vector<Blob> blobs_;
   int blob_count_ = 0;
   std::vector<int32_t> run_blob_;
+  std::vector<int32_t> run_next_;
   std::vector<Detection> detections_;
   int detection_count_ = 0;
   int track_calls_ = 0;

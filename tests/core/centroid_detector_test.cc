@@ -285,6 +285,27 @@ TEST(CentroidDetector, EveryDistractorIsRejectedByItsReasonAndTargetsSurvive) {
   }
 }
 
+TEST(CentroidDetector, OccludedTargetsAreRejectedAsAsymmetric) {
+  // 30-50% of each disc hidden by a straight edge, at peak SNR ~ 50.
+  TargetFieldOptions fo;
+  fo.width = 900;
+  fo.height = 900;
+  fo.targets = 0;
+  fo.occluded = 100;
+  fo.seed = 32;
+  Result<TargetField> field = MakeTargetField(fo);
+  ASSERT_TRUE(field.ok()) << field.error().message;
+  const RenderOptions o = ExposureOptions(PixelFormat::kMono8, 3000, 100);
+  Result<RenderedScene> r = Render(field->camera, field->scene, o);
+  ASSERT_TRUE(r.ok());
+  CentroidDetector detector = MakeDetector(OptionsFor(o), fo.width, fo.height);
+  ASSERT_TRUE(detector.Detect(r->frame.view()).ok());
+  const int asymmetric = detector.summary().rejected[static_cast<int>(RejectReason::kAsymmetric)];
+  std::printf("  occluded 30-50%%: %d of 100 rejected as asymmetric, %d accepted\n", asymmetric,
+              detector.summary().accepted);
+  EXPECT_GE(asymmetric, 95);
+}
+
 // A hand-made scene on a 400 x 300 frame: image-space blobs only.
 RenderedFrame BlobFrame(const std::vector<ImageBlob>& blobs, const RenderOptions& o) {
   RenderCamera camera;
