@@ -1,5 +1,7 @@
 #include "core/detect/centroid_detector.h"
 
+#include <immintrin.h>
+
 #include <Eigen/Dense>
 #include <algorithm>
 #include <cmath>
@@ -18,20 +20,65 @@ std::string Num(double x) {
   return buffer;
 }
 
-// Maximum of n pixels; written so that GCC vectorises it (no early exit).
+// Whether any of n pixels is above t; written so that GCC vectorises it
+// (no early exit), with an AVX2 path for full 8-bit blocks.
 template <class Pixel>
-inline int BlockMax(const Pixel* p, int n) {
+inline bool AnyAbove(const Pixel* p, int n, int t) {
   Pixel m = 0;
   for (int i = 0; i < n; ++i) m = p[i] > m ? p[i] : m;
-  return m;
+  return m > t;
 }
+#if defined(__AVX2__)
+template <>
+inline bool AnyAbove<uint8_t>(const uint8_t* p, int n, int t) {
+  if (n != kBlock || t >= 255) {
+    uint8_t m = 0;
+    for (int i = 0; i < n; ++i) m = p[i] > m ? p[i] : m;
+    return m > t;
+  }
+  const __m256i a = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(p));
+  const __m256i b = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(p + 32));
+  const __m256i threshold = _mm256_set1_epi8(static_cast<char>(t < 0 ? 0 : t));
+  const __m256i m = _mm256_max_epu8(_mm256_max_epu8(a, b), threshold);
+  // max(x, t) == t for every byte <=> no byte above t.
+  return _mm256_movemask_epi8(_mm256_cmpeq_epi8(m, threshold)) != -1 || t < 0;
+}
+#endif
 
 // sum_{x=a}^{b} x^k for k = 1, 2, 3 (polynomial identities, valid for any integers).
 inline double Sum1(double n) { return n * (n + 1) / 2; }
 inline double Sum2(double n) { return n * (n + 1) * (2 * n + 1) / 6; }
 inline double Sum3(double n) { return Sum1(n) * Sum1(n); }
 
+// Median of 9 by the exchange network of Paeth (Graphics Gems), else
+// nth_element.
 float Median(float* begin, float* end) {
+  if (end - begin == 9) {
+    float* p = begin;
+    auto sort2 = [](float& a, float& b) {
+      if (a > b) std::swap(a, b);
+    };
+    sort2(p[1], p[2]);
+    sort2(p[4], p[5]);
+    sort2(p[7], p[8]);
+    sort2(p[0], p[1]);
+    sort2(p[3], p[4]);
+    sort2(p[6], p[7]);
+    sort2(p[1], p[2]);
+    sort2(p[4], p[5]);
+    sort2(p[7], p[8]);
+    sort2(p[0], p[3]);
+    sort2(p[5], p[8]);
+    sort2(p[4], p[7]);
+    sort2(p[3], p[6]);
+    sort2(p[1], p[4]);
+    sort2(p[2], p[5]);
+    sort2(p[4], p[7]);
+    sort2(p[4], p[2]);
+    sort2(p[6], p[4]);
+    sort2(p[4], p[2]);
+    return p[4];
+  }
   float* mid = begin + (end - begin) / 2;
   std::nth_element(begin, mid, end);
   return *mid;
@@ -125,6 +172,8 @@ CentroidDetector::CentroidDetector(const DetectorOptions& options, int width, in
   runs_.resize(options.max_runs);
   run_blob_.resize(options.max_runs);
   run_next_.resize(options.max_runs);
+  // A blob's box grown by 2 holds at most this many pixels above the step.
+  region_.resize(static_cast<size_t>(4 * options.max_area_px + 1024));
   blobs_.resize(options.max_blobs);
   detections_.resize(options.max_detections);
 }
@@ -170,26 +219,25 @@ void CentroidDetector::EstimateBackground(const ImageView& frame) {
         const Pixel* row = reinterpret_cast<const Pixel*>(frame.data + v * frame.stride_bytes);
         for (int u = su; u < u1; u += step) samples_[n++] = row[u];
       }
-      // Median and MAD, then mean and std of the samples within 4 robust
-      // sigma of the median (targets and glints stay out).
-      uint16_t* s = samples_.data();
-      std::nth_element(s, s + n / 2, s + n);
-      const int median = s[n / 2];
-      for (int i = 0; i < n; ++i) s[i] = static_cast<uint16_t>(std::abs(s[i] - median));
-      std::nth_element(s, s + n / 2, s + n);
-      const double robust = std::max(1.4826 * s[n / 2], 0.5);
-      const double lo = median - std::max(4 * robust, 2.0), hi = median + std::max(4 * robust, 2.0);
+      // Median, a robust sigma from the lower half (median minus its 16th
+      // percentile: targets and glints only ever add to the upper half),
+      // then mean and std of the samples within 4 robust sigma of the median.
+      uint16_t* smp = samples_.data();
+      std::nth_element(smp, smp + n / 2, smp + n);
+      const int median = smp[n / 2];
+      const int k16 = (n * 16) / 100;
+      std::nth_element(smp, smp + k16, smp + n / 2);
+      const double robust = std::max(static_cast<double>(median - smp[k16]), 0.5);
+      const double half_window = std::max(4 * robust, 2.0);
+      const double lo = median - half_window, hi = median + half_window;
       double sum = 0, sum2 = 0;
       int count = 0;
-      for (int v = sv; v < v1; v += step) {
-        const Pixel* row = reinterpret_cast<const Pixel*>(frame.data + v * frame.stride_bytes);
-        for (int u = su; u < u1; u += step) {
-          const double x = row[u];
-          if (x >= lo && x <= hi) {
-            sum += x;
-            sum2 += x * x;
-            ++count;
-          }
+      for (int i = 0; i < n; ++i) {
+        const double x = smp[i];
+        if (x >= lo && x <= hi) {
+          sum += x;
+          sum2 += x * x;
+          ++count;
         }
       }
       const size_t t = static_cast<size_t>(ty) * tiles_x_ + tx;
@@ -292,7 +340,7 @@ bool CentroidDetector::ScanRuns(const ImageView& frame, int u0, int v0, int u1, 
       const int t = thresholds[s / tile];
       for (int b = s; b <= seg_end && ok;) {
         const int n = std::min(kBlock, seg_end - b + 1);
-        if (BlockMax(row + b, n) <= t) {
+        if (!AnyAbove(row + b, n, t)) {
           if (open) close(b - 1);
           b += n;
           continue;
@@ -452,59 +500,89 @@ bool CentroidDetector::Measure(const ImageView& frame, const Blob& blob, Detecti
     Reject(RejectReason::kBorder);
     return false;
   }
-  auto pixel = [&frame](int u, int v) -> double {
-    return reinterpret_cast<const Pixel*>(frame.data + v * frame.stride_bytes)[u];
+  auto row_at = [&frame](int v) {
+    return reinterpret_cast<const Pixel*>(frame.data + v * frame.stride_bytes);
   };
+  const int tx = std::clamp(static_cast<int>(c.x()) / options_.tile_px, 0, tiles_x_ - 1);
+  const int ty = std::clamp(static_cast<int>(c.y()) / options_.tile_px, 0, tiles_y_ - 1);
+  const size_t tile = static_cast<size_t>(ty) * tiles_x_ + tx;
+  const double noise = std::max(static_cast<double>(tile_noise_[tile]), 0.3);
+  const double noise2 = noise * noise;
+
   // Local background: a plane (or level) fitted to the annulus
-  // ring_in < r <= ring_out, twice, the second time without the pixels that
-  // the first fit leaves above 4 noise (a neighbour's light).
-  const double noise = std::max(
-      static_cast<double>(
-          tile_noise_[static_cast<size_t>(
-                          std::clamp(static_cast<int>(c.y()) / options_.tile_px, 0, tiles_y_ - 1)) *
-                          tiles_x_ +
-                      std::clamp(static_cast<int>(c.x()) / options_.tile_px, 0, tiles_x_ - 1)]),
-      0.3);
-  Eigen::Vector3d plane(BackgroundAt(static_cast<int>(c.x()), static_cast<int>(c.y())), 0, 0);
-  const int bu0 = static_cast<int>(std::floor(c.x() - ring_out)),
-            bu1 = static_cast<int>(std::ceil(c.x() + ring_out));
-  const int bv0 = static_cast<int>(std::floor(c.y() - ring_out)),
-            bv1 = static_cast<int>(std::ceil(c.y() + ring_out));
-  for (int pass = 0; pass < 2; ++pass) {
-    Eigen::Matrix3d n = Eigen::Matrix3d::Zero();
-    Eigen::Vector3d rhs = Eigen::Vector3d::Zero();
-    for (int v = bv0; v <= bv1; ++v) {
-      const double dy = v - c.y();
-      for (int u = bu0; u <= bu1; ++u) {
-        const double dx = u - c.x();
-        const double r2 = dx * dx + dy * dy;
-        if (r2 <= ring_in * ring_in || r2 > ring_out * ring_out) continue;
-        const double x = pixel(u, v);
-        if (pass == 1 && x - (plane[0] + plane[1] * dx + plane[2] * dy) > 4 * noise) continue;
-        const Eigen::Vector3d a(1, dx, dy);
-        n.noalias() += a * a.transpose();
-        rhs.noalias() += a * x;
+  // ring_in < r <= ring_out about the first centre, twice, the second time
+  // without the pixels that the first fit leaves above 4 noise (a
+  // neighbour's light). plane = (level at c0, d/du, d/dv).
+  const Eigen::Vector2d c0 = c;
+  double p0 = tile_level_[tile], p1 = 0, p2 = 0;
+  {
+    const int bu0 = static_cast<int>(std::floor(c0.x() - ring_out)),
+              bu1 = static_cast<int>(std::ceil(c0.x() + ring_out));
+    const int bv0 = static_cast<int>(std::floor(c0.y() - ring_out)),
+              bv1 = static_cast<int>(std::ceil(c0.y() + ring_out));
+    const double in2 = ring_in * ring_in, out2 = ring_out * ring_out;
+    for (int pass = 0; pass < 2; ++pass) {
+      const double cut = pass == 0 ? 1e300 : 4 * noise;
+      double n = 0, sx = 0, sy = 0, sxx = 0, sxy = 0, syy = 0, r0 = 0, rx = 0, ry = 0, rr = 0;
+      for (int v = bv0; v <= bv1; ++v) {
+        const double dy = v - c0.y();
+        const double dy2 = dy * dy;
+        if (dy2 > out2) continue;
+        const Pixel* row = row_at(v);
+        // The ring's pixels of this row: |dx| in (sqrt(in2 - dy2), sqrt(out2 - dy2)].
+        const double outer_dx = std::sqrt(out2 - dy2);
+        const double inner_dx = dy2 < in2 ? std::sqrt(in2 - dy2) : -1.0;
+        const int ua = std::max(bu0, static_cast<int>(std::ceil(c0.x() - outer_dx)));
+        const int ub = std::min(bu1, static_cast<int>(std::floor(c0.x() + outer_dx)));
+        for (int u = ua; u <= ub; ++u) {
+          const double dx = u - c0.x();
+          if (std::abs(dx) <= inner_dx) {
+            u = static_cast<int>(std::floor(c0.x() + inner_dx));  // jump over the hole
+            continue;
+          }
+          const double x = row[u];
+          const double e = x - (p0 + p1 * dx + p2 * dy);
+          if (e > cut) continue;
+          n += 1;
+          sx += dx;
+          sy += dy;
+          sxx += dx * dx;
+          sxy += dx * dy;
+          syy += dy * dy;
+          r0 += x;
+          rx += x * dx;
+          ry += x * dy;
+          rr += x * x;
+        }
       }
-    }
-    if (n(0, 0) < 8) {
-      Reject(RejectReason::kBorder);  // no background around it to speak of
-      return false;
-    }
-    if (options_.background_plane) {
-      plane = n.ldlt().solve(rhs);
-    } else {
-      plane = Eigen::Vector3d(rhs[0] / n(0, 0), 0, 0);
+      if (n < 8) {
+        Reject(RejectReason::kBorder);  // no background around it to speak of
+        return false;
+      }
+      if (options_.background_plane) {
+        Eigen::Matrix3d normal;
+        normal << n, sx, sy, sx, sxx, sxy, sy, sxy, syy;
+        const Eigen::Vector3d plane = normal.ldlt().solve(Eigen::Vector3d(r0, rx, ry));
+        p0 = plane[0];
+        p1 = plane[1];
+        p2 = plane[2];
+      } else {
+        p0 = r0 / n;
+        p1 = p2 = 0;
+      }
+      // The second, robust pass only when the ring holds more than noise
+      // (a neighbour's light): residual variance above (2 noise)^2.
+      const double residual2 = (rr - (p0 * r0 + p1 * rx + p2 * ry)) / n;
+      if (pass == 0 && !(residual2 > 4 * noise * noise)) break;
     }
   }
-  const Eigen::Vector2d plane_origin = c;
-  const double level = plane[0];
-  if (blob.peak - level < options_.min_contrast_dn) {
+  if (blob.peak - p0 < options_.min_contrast_dn) {
     Reject(RejectReason::kLowContrast);
     return false;
   }
   const double shot = options_.electrons_per_dn > 0 ? 1.0 / options_.electrons_per_dn : 0.0;
-  const double peak_signal = blob.peak - level;
-  const double snr = peak_signal / std::sqrt(noise * noise + std::max(peak_signal, 0.0) * shot);
+  const double peak_signal = blob.peak - p0;
+  const double snr = peak_signal / std::sqrt(noise2 + std::max(peak_signal, 0.0) * shot);
   {
     // Symmetry: third moments of J over the blob re-thresholded against the
     // local background plane: the pixels of its bounding box (grown by 2)
@@ -515,53 +593,53 @@ bool CentroidDetector::Measure(const ImageView& frame, const Blob& blob, Detecti
     // threshold, weighs little. A blob is asymmetric when they exceed
     // max_asymmetry by 3 of their own noise standard deviations (influence
     // of a pixel on the k-th principal third moment: t^3 - 3 l_k t, t its
-    // coordinate along the axis).
-    const Eigen::Vector2d o = shape.centroid;
-    const double step_dn = ThresholdAt(static_cast<int>(o.x()), static_cast<int>(o.y())) -
-                           BackgroundAt(static_cast<int>(o.x()), static_cast<int>(o.y()));
-    const int su0 = std::max(0, blob.x0 - 2), su1 = std::min(width_ - 1, blob.x1 + 2);
-    const int sv0 = std::max(0, blob.y0 - 2), sv1 = std::min(height_ - 1, blob.y1 + 2);
-    auto for_each = [&](auto&& f) {
-      for (int v = sv0; v <= sv1; ++v) {
-        const double dy = v - o.y();
-        const double py = plane[0] + plane[2] * (v - plane_origin.y());
-        for (int u = su0; u <= su1; ++u) {
-          const double j = pixel(u, v) - (py + plane[1] * (u - plane_origin.x()));
-          if (j > step_dn) f(u - o.x(), dy, j);
-        }
-      }
-    };
+    // coordinate along the axis). The pixels are kept for the second pass.
+    const double step_dn = tile_threshold_[tile] - tile_level_[tile];
+    const int su0 = blob.x0 - 2, su1 = blob.x1 + 2, sv0 = blob.y0 - 2, sv1 = blob.y1 + 2;
     std::array<double, 9> m{};
     double sj = 0;
-    for_each([&](double dx, double dy, double j) {
-      const double jx = j * dx, jy = j * dy;
-      sj += j;
-      m[0] += jx;
-      m[1] += jy;
-      m[2] += jx * dx;
-      m[3] += jx * dy;
-      m[4] += jy * dy;
-      m[5] += jx * dx * dx;
-      m[6] += jx * dx * dy;
-      m[7] += jx * dy * dy;
-      m[8] += jy * dy * dy;
-    });
+    int kept = 0;
+    const int capacity = static_cast<int>(region_.size());
+    for (int v = std::max(0, sv0); v <= std::min(height_ - 1, sv1); ++v) {
+      const double dy = v - c0.y();
+      const double py = p0 + p2 * dy;
+      const Pixel* row = row_at(v);
+      for (int u = std::max(0, su0); u <= std::min(width_ - 1, su1); ++u) {
+        const double dx = u - c0.x();
+        const double j = row[u] - (py + p1 * dx);
+        if (!(j > step_dn) || kept == capacity) continue;
+        region_[kept++] =
+            Eigen::Vector3f(static_cast<float>(dx), static_cast<float>(dy), static_cast<float>(j));
+        const double jx = j * dx, jy = j * dy;
+        sj += j;
+        m[0] += jx;
+        m[1] += jy;
+        m[2] += jx * dx;
+        m[3] += jx * dy;
+        m[4] += jy * dy;
+        m[5] += jx * dx * dx;
+        m[6] += jx * dx * dy;
+        m[7] += jx * dy * dy;
+        m[8] += jy * dy * dy;
+      }
+    }
     if (!(sj > 0)) {
       Reject(RejectReason::kLowContrast);
       return false;
     }
     const Shape image = MomentShape(sj, m, 0.0);
     const double ca = std::cos(image.theta), sa = std::sin(image.theta);
-    const Eigen::Vector2d mean = image.centroid;
     double n1 = 0, n2 = 0;
-    for_each([&](double dx, double dy, double j) {
-      const double var = noise * noise + (j > 0 ? j * shot : 0.0);
-      const double t1 = ca * (dx - mean.x()) + sa * (dy - mean.y());
-      const double t2 = ca * (dy - mean.y()) - sa * (dx - mean.x());
+    for (int i = 0; i < kept; ++i) {
+      const double dx = region_[i].x() - image.centroid.x();
+      const double dy = region_[i].y() - image.centroid.y();
+      const double j = region_[i].z();
+      const double var = noise2 + j * shot;
+      const double t1 = ca * dx + sa * dy, t2 = ca * dy - sa * dx;
       const double h1 = t1 * (t1 * t1 - 3 * image.l1), h2 = t2 * (t2 * t2 - 3 * image.l2);
       n1 += var * h1 * h1;
       n2 += var * h2 * h2;
-    });
+    }
     const double sigma1 = std::sqrt(n1) / sj / std::pow(image.l1, 1.5);
     const double sigma2 = std::sqrt(n2) / sj / std::pow(image.l2, 1.5);
     const double noise_asymmetry = std::sqrt(0.5 * (sigma1 * sigma1 + sigma2 * sigma2));
@@ -570,42 +648,56 @@ bool CentroidDetector::Measure(const ImageView& frame, const Blob& blob, Detecti
       return false;
     }
   }
+
+  // The aperture centroid, re-centred on itself; the uncertainty sums on the
+  // last pass only.
   const bool squared = options_.weighting == CentroidWeighting::kSquared;
   double flux = 0;
-  Eigen::Vector2d var_sum = Eigen::Vector2d::Zero(), slope = Eigen::Vector2d::Zero();
+  Eigen::Vector2d var_sum = Eigen::Vector2d::Zero(), slope = Eigen::Vector2d::Ones();
+  const double inner = radius - 0.5, outer = radius + 0.5;
+  const double inner2 = inner * inner, outer2 = outer * outer;
   for (int it = 0; it < options_.centroid_iterations; ++it) {
-    const int u0 = static_cast<int>(std::floor(c.x() - radius - 1)),
-              u1 = static_cast<int>(std::ceil(c.x() + radius + 1));
-    const int v0 = static_cast<int>(std::floor(c.y() - radius - 1)),
-              v1 = static_cast<int>(std::ceil(c.y() + radius + 1));
+    const bool last = it + 1 == options_.centroid_iterations;
+    const int u0 = static_cast<int>(std::floor(c.x() - outer)),
+              u1 = static_cast<int>(std::ceil(c.x() + outer));
+    const int v0 = static_cast<int>(std::floor(c.y() - outer)),
+              v1 = static_cast<int>(std::ceil(c.y() + outer));
     double s0 = 0, sj = 0, sx = 0, sy = 0, vx = 0, vy = 0, dfx = 0, dfy = 0;
-    const double inner = radius - 0.5, outer = radius + 0.5;
     for (int v = v0; v <= v1; ++v) {
       const double dy = v - c.y();
-      const double py = plane[0] + plane[2] * (v - plane_origin.y());
-      for (int u = u0; u <= u1; ++u) {
+      const double py = p0 + p2 * (v - c0.y()) + p1 * (u0 - c0.x());
+      const Pixel* row = row_at(v);
+      if (dy * dy >= outer2) continue;
+      // This row's chord of the aperture.
+      const double half = std::sqrt(outer2 - dy * dy);
+      const int ua = std::max(u0, static_cast<int>(std::ceil(c.x() - half)));
+      const int ub = std::min(u1, static_cast<int>(std::floor(c.x() + half)));
+      for (int u = ua; u <= ub; ++u) {
         const double dx = u - c.x();
         const double r2 = dx * dx + dy * dy;
-        if (r2 >= outer * outer) continue;
-        const double j = pixel(u, v) - (py + plane[1] * (u - plane_origin.x()));
+        if (r2 >= outer2) continue;
+        const double j = row[u] - (py + p1 * (u - u0));
         double a = 1, ramp_term = 0;
-        if (r2 > inner * inner) {
+        if (r2 > inner2) {
           const double r = std::sqrt(r2);
           a = outer - r;
           ramp_term = 1.0 / r;
         }
         const double w = squared ? (j > 0 ? j * j : 0.0) : j;
-        const double dw = squared ? (j > 0 ? 2 * j : 0.0) : 1.0;
-        s0 += a * w;
-        sj += a * j;
-        sx += a * w * dx;
-        sy += a * w * dy;
-        const double var = noise * noise + (j > 0 ? j * shot : 0.0);
-        const double g = a * dw;
-        vx += g * g * dx * dx * var;
-        vy += g * g * dy * dy * var;
-        dfx += w * dx * dx * ramp_term;
-        dfy += w * dy * dy * ramp_term;
+        const double aw = a * w;
+        s0 += aw;
+        sx += aw * dx;
+        sy += aw * dy;
+        if (last) {
+          sj += a * j;
+          const double dw = squared ? (j > 0 ? 2 * j : 0.0) : 1.0;
+          const double var = noise2 + (j > 0 ? j * shot : 0.0);
+          const double g2 = a * dw * a * dw * var;
+          vx += g2 * dx * dx;
+          vy += g2 * dy * dy;
+          dfx += w * dx * dx * ramp_term;
+          dfy += w * dy * dy * ramp_term;
+        }
       }
     }
     if (!(s0 > 0)) {
@@ -618,17 +710,18 @@ bool CentroidDetector::Measure(const ImageView& frame, const Blob& blob, Detecti
       return false;
     }
     c += step;
-    var_sum = {vx, vy};
-    slope = {s0 - dfx, s0 - dfy};
-    flux = sj;
+    if (last) {
+      var_sum = {vx, vy};
+      slope = {s0 - dfx, s0 - dfy};
+      flux = sj;
+    }
   }
   out->uv = c;
   out->sigma_px = {std::sqrt(var_sum.x()) / std::abs(slope.x()),
                    std::sqrt(var_sum.y()) / std::abs(slope.y())};
   out->diameter_px = 2 * std::sqrt(blob.area / std::numbers::pi);
   out->peak = blob.peak;
-  out->background =
-      plane[0] + plane[1] * (c.x() - plane_origin.x()) + plane[2] * (c.y() - plane_origin.y());
+  out->background = p0 + p1 * (c.x() - c0.x()) + p2 * (c.y() - c0.y());
   out->area_px = blob.area;
   out->snr = snr;
   out->flux = flux;

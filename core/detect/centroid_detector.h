@@ -100,7 +100,7 @@ struct DetectorOptions {
   // Background and threshold.
   ThresholdMode threshold_mode = ThresholdMode::kLocal;
   int tile_px = 64;               // 16..1024
-  int background_step = 4;        // 1..tile_px / 2
+  int background_step = 8;        // 1..tile_px / 2
   double threshold_sigmas = 6.0;  // > 0
   double min_threshold_dn = 2.0;  // >= 0, floor of the threshold above the background
   // Filters.
@@ -242,6 +242,7 @@ class CentroidDetector {
   int blob_count_ = 0;
   std::vector<int32_t> run_blob_;
   std::vector<int32_t> run_next_;
+  std::vector<Eigen::Vector3f> region_;  // (du, dv, J) of the blob being measured
   std::vector<Detection> detections_;
   int detection_count_ = 0;
   int track_calls_ = 0;
