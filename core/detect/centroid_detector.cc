@@ -8,6 +8,7 @@
 #include <cstdio>
 #include <numbers>
 #include <string>
+#include <type_traits>
 
 namespace sepadj {
 namespace {
@@ -29,6 +30,17 @@ inline bool AnyAbove(const Pixel* p, int n, int t) {
   return m > t;
 }
 #if defined(__AVX2__)
+// Bit i set when p[i] > t, for a block of 64 pixels and 0 <= t < 255.
+inline uint64_t AboveMask(const uint8_t* p, int t) {
+  const __m256i threshold = _mm256_set1_epi8(static_cast<char>(t));
+  const __m256i a = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(p));
+  const __m256i b = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(p + 32));
+  const uint32_t low = ~static_cast<uint32_t>(
+      _mm256_movemask_epi8(_mm256_cmpeq_epi8(_mm256_max_epu8(a, threshold), threshold)));
+  const uint32_t high = ~static_cast<uint32_t>(
+      _mm256_movemask_epi8(_mm256_cmpeq_epi8(_mm256_max_epu8(b, threshold), threshold)));
+  return static_cast<uint64_t>(low) | (static_cast<uint64_t>(high) << 32);
+}
 template <>
 inline bool AnyAbove<uint8_t>(const uint8_t* p, int n, int t) {
   if (n != kBlock || t >= 255) {
@@ -335,9 +347,10 @@ bool CentroidDetector::ScanRuns(const ImageView& frame, int u0, int v0, int u1, 
       }
       open = false;
     };
-    for (int s = u0; s <= u1 && ok;) {
-      const int seg_end = std::min(u1, (s / tile + 1) * tile - 1);
-      const int t = thresholds[s / tile];
+    // One threshold per tile: segments walk the tiles without a division.
+    for (int s = u0, tx = u0 / tile; s <= u1 && ok; ++tx) {
+      const int seg_end = std::min(u1, (tx + 1) * tile - 1);
+      const int t = thresholds[tx];
       for (int b = s; b <= seg_end && ok;) {
         const int n = std::min(kBlock, seg_end - b + 1);
         if (!AnyAbove(row + b, n, t)) {
@@ -345,6 +358,45 @@ bool CentroidDetector::ScanRuns(const ImageView& frame, int u0, int v0, int u1, 
           b += n;
           continue;
         }
+#if defined(__AVX2__)
+        if constexpr (std::is_same_v<Pixel, uint8_t>) {
+          if (n == kBlock && t >= 0 && t < 255) {
+            // Runs from the block's bit mask of pixels above the threshold:
+            // only the pixels of runs are touched one by one.
+            const uint64_t mask = AboveMask(row + b, t);
+            auto extend = [&](int from, int to) {  // pixels [from, to) of an open run
+              for (int u = from; u < to; ++u) {
+                const int x = row[u];
+                if (x > peak) {
+                  peak = x;
+                  peak_x = u;
+                }
+                saturated += x >= max_value;
+              }
+            };
+            int i = 0;
+            while (i < kBlock && ok) {
+              if (open) {
+                const uint64_t below = ~mask >> i;
+                const int length = below == 0 ? kBlock - i : __builtin_ctzll(below);
+                extend(b + i, b + i + length);
+                i += length;
+                if (i < kBlock) close(b + i - 1);
+              } else {
+                const uint64_t above = mask >> i;
+                if (above == 0) break;
+                i += __builtin_ctzll(above);
+                open = true;
+                start = b + i;
+                peak = -1;
+                saturated = 0;
+              }
+            }
+            b += n;
+            continue;
+          }
+        }
+#endif
         for (int u = b; u < b + n; ++u) {
           const int x = row[u];
           if (x > t) {

@@ -119,7 +119,7 @@ struct DetectorOptions {
   // Centre and uncertainty.
   CentroidWeighting weighting = CentroidWeighting::kIntensity;
   double aperture_margin_px = 1.5;  // [0, 20]
-  int centroid_iterations = 3;      // 1..20
+  int centroid_iterations = 2;      // 1..20
   bool background_plane = true;     // fit a plane (gradient), else a level
   double electrons_per_dn = 0;      // camera gain for the shot noise in sigma_px; 0: unknown
   // Windowed mode.
