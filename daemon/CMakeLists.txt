@@ -18,7 +18,7 @@ target_link_libraries(sepadj_daemon PUBLIC sepadj_core sepadj_idl yaml-cpp Cyclo
 
 file(GLOB SEPADJ_CLI_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/cli/*.cc)
 add_executable(sepadj ${SEPADJ_CLI_SOURCES})
-target_link_libraries(sepadj PRIVATE sepadj_daemon sepadj_drivers CLI11::CLI11)
+target_link_libraries(sepadj PRIVATE sepadj_daemon sepadj_drivers CLI11::CLI11 opencv_imgcodecs)
 
 add_executable(sepadjd ${CMAKE_CURRENT_SOURCE_DIR}/sepadjd/main.cc)
 target_link_libraries(sepadjd PRIVATE sepadj_daemon CLI11::CLI11)

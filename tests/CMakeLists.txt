@@ -37,6 +37,9 @@ foreach(src ${SEPADJ_TEST_SOURCES})
   if(name MATCHES "^aravis_gv_")
     list(APPEND properties RESOURCE_LOCK gvcp_port_3956)
   endif()
+  if(name MATCHES "cli")
+    add_dependencies(${name} sepadj)  # runs the CLI as a process
+  endif()
   gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60 PROPERTIES ${properties})
 endforeach()
 
