@@ -271,8 +271,15 @@ TEST(DdsPython, GenericSubscribeToolDecodesWithoutOurIdl) {
                          /*capture_stderr=*/true);
   ASSERT_TRUE(WaitFor([&] { return pub.dds->MatchedTargetReaders() >= 1; }))
       << subscribe.ReadUntil("never", 0);
-  ASSERT_TRUE(pub.queue->TryPush(MakeFrame(31, 2)));
-  const std::string out = subscribe.ReadUntil("frame_sequence=31", 30000);
+  // Once in 262 runs under ctest -j2 the tool printed nothing of a single
+  // sample written right after the match (it resolves the type through
+  // XTypes around then): write the frame again until it shows.
+  std::string out;
+  for (int attempt = 0; attempt < 60 && out.find("frame_sequence=31") == std::string::npos;
+       ++attempt) {
+    ASSERT_TRUE(pub.queue->TryPush(MakeFrame(31, 2)));
+    out = subscribe.ReadUntil("frame_sequence=31", 500);
+  }
   subscribe.Kill();
   subscribe.Wait();
   EXPECT_NE(out.find("TargetFrame("), std::string::npos) << out;
