@@ -15,7 +15,7 @@ packages=(
   libgtest-dev libgmock-dev libbenchmark-dev
   libceres-dev
   clang-format clang-tidy
-  python3 python3-venv
+  python3 python3-venv python3-dev systemd
 )
 
 missing=()
