@@ -360,30 +360,9 @@ void SeparateAdjuster::ResectCameras(const Network& network, SweepFigures* figur
     const int size = block.size();
     if (size == 0 || block.accumulated()) continue;
     const int pose = block.pose_adjusted ? 6 : 0;
-    BlockMatrix v = BlockMatrix::Zero(size, size);
-    BlockVector b = BlockVector::Zero(size);
-    IntrinsicsJacobian dk;
-    for (int k = camera_obs_begin_[j]; k < camera_obs_begin_[j + 1]; ++k) {
-      const int o = camera_obs_[k];
-      if (!solution_.observations[o].used || packed_.PointFlagged(network.observations[o].point)) {
-        continue;
-      }
-      Eigen::Vector3d xc;
-      Eigen::Vector2d r;
-      Eigen::Matrix<double, 2, 3> dp;
-      if (!Residual(network, o, &xc, &r, &dp, block.n_own > 0 ? &dk : nullptr)) continue;
-      // d X_cam / d dw = -[X_cam]_x, d X_cam / d dt = I.
-      Eigen::Matrix<double, 2, Eigen::Dynamic, 0, 2, kMaxBlock> jac(2, size);
-      if (pose) {
-        jac.leftCols<3>().noalias() = -dp * Skew(xc);
-        jac.middleCols<3>(3) = dp;
-      }
-      for (int q = 0; q < block.n_own; ++q) jac.col(pose + q) = dk.col(block.own[q]);
-      const Eigen::Matrix<double, 2, Eigen::Dynamic, 0, 2, kMaxBlock> wj =
-          weight_[o].asDiagonal() * jac;
-      v.noalias() += jac.transpose() * wj;
-      b.noalias() += wj.transpose() * r;
-    }
+    BlockMatrix v;
+    BlockVector b;
+    CameraNormals(network, j, pose != 0, block.own.data(), block.n_own, &v, &b);
     for (int q = 0; q < size; ++q) {
       const int off = pose ? q : 6 + q;
       metric_[block.state_offset + off] = std::sqrt(std::max(v(q, q), 0.0));
@@ -450,7 +429,6 @@ void SeparateAdjuster::AdjustGroups(const Network& network, SweepFigures* figure
 bool SeparateAdjuster::AdjustGroupJointly(const Network& network, const GroupBlock& g,
                                           SweepFigures* figures) {
   const double min_rcond = options_.min_reciprocal_condition;
-  IntrinsicsJacobian dk;
   BlockMatrix shared_n = BlockMatrix::Zero(g.n, g.n);
   BlockVector shared_b = BlockVector::Zero(g.n);
   BlockVector plain_diagonal = BlockVector::Zero(g.n);
@@ -460,28 +438,9 @@ bool SeparateAdjuster::AdjustGroupJointly(const Network& network, const GroupBlo
     const int pose = block.pose_adjusted && block.n_own == 0 ? 6 : 0;
     const int size = pose + g.n;
     if (size > kMaxBlock) return false;
-    BlockMatrix n = BlockMatrix::Zero(size, size);
-    BlockVector b = BlockVector::Zero(size);
-    for (int k = camera_obs_begin_[j]; k < camera_obs_begin_[j + 1]; ++k) {
-      const int o = camera_obs_[k];
-      if (!solution_.observations[o].used || packed_.PointFlagged(network.observations[o].point)) {
-        continue;
-      }
-      Eigen::Vector3d xc;
-      Eigen::Vector2d r;
-      Eigen::Matrix<double, 2, 3> dp;
-      if (!Residual(network, o, &xc, &r, &dp, &dk)) continue;
-      Eigen::Matrix<double, 2, Eigen::Dynamic, 0, 2, kMaxBlock> jac(2, size);
-      if (pose) {
-        jac.leftCols<3>().noalias() = -dp * Skew(xc);
-        jac.middleCols<3>(3) = dp;
-      }
-      for (int q = 0; q < g.n; ++q) jac.col(pose + q) = dk.col(g.intrinsics[q]);
-      const Eigen::Matrix<double, 2, Eigen::Dynamic, 0, 2, kMaxBlock> wj =
-          weight_[o].asDiagonal() * jac;
-      n.noalias() += jac.transpose() * wj;
-      b.noalias() += wj.transpose() * r;
-    }
+    BlockMatrix n;
+    BlockVector b;
+    CameraNormals(network, j, pose != 0, g.intrinsics.data(), g.n, &n, &b);
     plain_diagonal += n.diagonal().tail(g.n);
     group_eliminated_[j] = 0;
     shared_n += n.bottomRightCorner(g.n, g.n);
@@ -514,6 +473,40 @@ bool SeparateAdjuster::AdjustGroupJointly(const Network& network, const GroupBlo
     RefreshCamera(j);
   }
   return true;
+}
+
+// The normal equations of camera j's used observations (points flagged as
+// unsolvable left out) in its pose (when `pose`), then the interior
+// parameters intrinsics[0..count); sized and zeroed here.
+void SeparateAdjuster::CameraNormals(const Network& network, int j, bool pose,
+                                     const int* intrinsics, int count, BlockMatrix* n,
+                                     BlockVector* b) const {
+  const int size = (pose ? 6 : 0) + count;
+  n->setZero(size, size);
+  b->setZero(size);
+  IntrinsicsJacobian dk;
+  for (int k = camera_obs_begin_[j]; k < camera_obs_begin_[j + 1]; ++k) {
+    const int o = camera_obs_[k];
+    if (!solution_.observations[o].used || packed_.PointFlagged(network.observations[o].point)) {
+      continue;
+    }
+    Eigen::Vector3d xc;
+    Eigen::Vector2d r;
+    Eigen::Matrix<double, 2, 3> dp;
+    if (!Residual(network, o, &xc, &r, &dp, count > 0 ? &dk : nullptr)) continue;
+    // d X_cam / d dw = -[X_cam]_x, d X_cam / d dt = I.
+    Eigen::Matrix<double, 2, Eigen::Dynamic, 0, 2, kMaxBlock> jac(2, size);
+    if (pose) {
+      jac.leftCols<3>().noalias() = -dp * Skew(xc);
+      jac.middleCols<3>(3) = dp;
+    }
+    const int first = pose ? 6 : 0;
+    for (int q = 0; q < count; ++q) jac.col(first + q) = dk.col(intrinsics[q]);
+    const Eigen::Matrix<double, 2, Eigen::Dynamic, 0, 2, kMaxBlock> wj =
+        weight_[o].asDiagonal() * jac;
+    n->noalias() += jac.transpose() * wj;
+    b->noalias() += wj.transpose() * r;
+  }
 }
 
 // --- Similarity correction ---------------------------------------------------
@@ -866,28 +859,12 @@ void SeparateAdjuster::ComputeCovariances(const Network& network) {
       PoseSigmas(pose_[j], s2 * q, &cs.sigma_center, &cs.sigma_omega_phi_kappa_rad);
       continue;
     }
-    BlockMatrix v = BlockMatrix::Zero(size, size);
-    IntrinsicsJacobian dk;
-    for (int k = camera_obs_begin_[j]; k < camera_obs_begin_[j + 1]; ++k) {
-      const int o = camera_obs_[k];
-      if (!solution_.observations[o].used || packed_.PointFlagged(network.observations[o].point)) {
-        continue;
-      }
-      Eigen::Vector3d xc;
-      Eigen::Vector2d r;
-      Eigen::Matrix<double, 2, 3> dp;
-      if (!Residual(network, o, &xc, &r, &dp, &dk)) continue;
-      Eigen::Matrix<double, 2, Eigen::Dynamic, 0, 2, kMaxBlock> jac(2, size);
-      if (pose) {
-        jac.leftCols<3>() = -dp * Skew(xc);
-        jac.middleCols<3>(3) = dp;
-      }
-      for (int q = 0; q < block.n_own; ++q) jac.col(pose + q) = dk.col(block.own[q]);
-      for (int q = 0; q < shared; ++q) {
-        jac.col(pose + block.n_own + q) = dk.col(groups_[block.group].intrinsics[q]);
-      }
-      v.noalias() += jac.transpose() * weight_[o].asDiagonal() * jac;
-    }
+    std::array<int, kMaxIntrinsics> columns{};
+    for (int q = 0; q < block.n_own; ++q) columns[q] = block.own[q];
+    for (int q = 0; q < shared; ++q) columns[block.n_own + q] = groups_[block.group].intrinsics[q];
+    BlockMatrix v;
+    BlockVector unused;
+    CameraNormals(network, j, pose != 0, columns.data(), block.n_own + shared, &v, &unused);
     BlockVector probe = BlockVector::Zero(size), dummy;
     if (!SolveBlock(v, probe, options_.min_reciprocal_condition, &dummy)) {
       cs.flagged = true;

@@ -170,6 +170,10 @@ class SeparateAdjuster {
   void ResectCameras(const Network& network, SweepFigures* figures);
   void AdjustGroups(const Network& network, SweepFigures* figures);
   bool AdjustGroupJointly(const Network& network, const GroupBlock& g, SweepFigures* figures);
+  void CameraNormals(const Network& network, int j, bool pose, const int* intrinsics, int count,
+                     Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, 0, 6 + kMaxIntrinsics,
+                                   6 + kMaxIntrinsics>* n,
+                     Eigen::Matrix<double, Eigen::Dynamic, 1, 0, 6 + kMaxIntrinsics, 1>* b) const;
   // Residual of observation o at the packed state (generic path).
   bool Residual(const Network& network, int o, Eigen::Vector3d* point_in_cam, Eigen::Vector2d* r,
                 Eigen::Matrix<double, 2, 3>* dp, IntrinsicsJacobian* dk) const;
