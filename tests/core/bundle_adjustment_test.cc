@@ -925,8 +925,13 @@ TEST(BundleAdjustment, FlagsAndDropsGrossErrors) {
 
 TEST(BundleAdjustment, FlagsPointSeenByOneCamera) {
   TestNetwork t = MakeNetwork({.seed = 71});
+  // Both solved to the optimum (not to a phi tolerance, whose stopping
+  // point depends on rounding), so that they can be compared tightly.
+  AdjustmentOptions options;
+  options.phi_tolerance = 0;
+  options.max_iterations = 50;
   Network without = t.start;
-  const Solution reference = SolveOrDie(&without);
+  const Solution reference = SolveOrDie(&without, options);
   Network net = t.start;
   Point lone;
   lone.id = 99999;
@@ -938,7 +943,7 @@ TEST(BundleAdjustment, FlagsPointSeenByOneCamera) {
   o.uv = *Project(t.truth.cameras[2].intrinsics, t.truth.cameras[2].cam_from_world * lone.xyz);
   o.sigma_px = Eigen::Vector2d::Constant(0.05);
   net.observations.push_back(o);
-  const Solution s = SolveOrDie(&net);
+  const Solution s = SolveOrDie(&net, options);
   EXPECT_TRUE(s.summary.converged);
   EXPECT_EQ(s.summary.points_flagged, 1);
   EXPECT_TRUE(s.points.back().flagged);
@@ -949,7 +954,7 @@ TEST(BundleAdjustment, FlagsPointSeenByOneCamera) {
   // The flagged point does not take part: the rest is solved as without it,
   // and phi differs by its own misclosure.
   for (size_t i = 0; i < without.points.size(); ++i) {
-    EXPECT_LT((net.points[i].xyz - without.points[i].xyz).norm(), 1e-7) << i;
+    EXPECT_LT((net.points[i].xyz - without.points[i].xyz).norm(), 1e-9) << i;
   }
   const Eigen::Vector2d r = s.observations.back().residual_px;
   EXPECT_NEAR(s.summary.phi - reference.summary.phi, r.squaredNorm() / (0.05 * 0.05),

@@ -1443,36 +1443,132 @@ TEST(SweepKernel, DegenerateBlocksTakeTheExactPath) {
   }
 }
 
+// The scaled LDLT pivot ratio SolveBlock tests, of every point's 3x3 and
+// every camera's 6x6 pose block at the network's current state (all
+// observations used).
+struct BlockRatios {
+  std::vector<double> points, cameras;
+};
+
+template <class Matrix>
+double PivotRatio(const Matrix& n) {
+  const auto d = n.diagonal().cwiseSqrt().cwiseInverse().eval();
+  const Matrix scaled = d.asDiagonal() * n * d.asDiagonal();
+  const Eigen::LDLT<Matrix> ldlt(scaled);
+  return ldlt.vectorD().minCoeff() / ldlt.vectorD().maxCoeff();
+}
+
+BlockRatios Ratios(const Network& net) {
+  std::vector<Eigen::Matrix3d> u(net.points.size(), Eigen::Matrix3d::Zero());
+  std::vector<Eigen::Matrix<double, 6, 6>> v(net.cameras.size(),
+                                             Eigen::Matrix<double, 6, 6>::Zero());
+  for (const Observation& obs : net.observations) {
+    const Camera& cam = net.cameras[obs.camera];
+    const Eigen::Vector3d xc = cam.cam_from_world * net.points[obs.point].xyz;
+    Eigen::Vector2d r;
+    Eigen::Matrix<double, 2, 3> dp;
+    if (!ObservationResidual(cam.intrinsics, xc, obs.uv, &r, &dp, nullptr)) continue;
+    const Eigen::Vector2d w = obs.sigma_px.array().square().inverse();
+    const Eigen::Matrix<double, 2, 3> a = dp * cam.cam_from_world.rotation;
+    u[obs.point].noalias() += a.transpose() * w.asDiagonal() * a;
+    Eigen::Matrix<double, 2, 6> jp;
+    jp.leftCols<3>() = -dp * Skew(xc);
+    jp.rightCols<3>() = dp;
+    v[obs.camera].noalias() += jp.transpose() * w.asDiagonal() * jp;
+  }
+  BlockRatios ratios;
+  for (const auto& m : u) ratios.points.push_back(PivotRatio(m));
+  for (const auto& m : v) ratios.cameras.push_back(PivotRatio(m));
+  return ratios;
+}
+
 TEST(SweepKernel, ConditionThresholdFlagsTheSameCameras) {
   // With a demanding min_reciprocal_condition the pose blocks are near the
-  // threshold (here 2 of 3 cameras are flagged at 4e-3, all at 5e-3): the
-  // closed form must leave every one the reference would reject to the
-  // exact test, and flag the same.
+  // threshold: the closed form must leave every one the reference would
+  // reject to the exact test, and flag the same.
   //
-  // (Not so for the 3x3 point blocks at thresholds near their own pivot
-  // ratios: the Jacobi-scaled block has a unit diagonal, so which pivot
-  // Eigen's pivoted LDLT takes first, and with it the pivot ratio, is
-  // decided by the last bit of rounding; near such a threshold the
-  // reference's own decision flips under 1 ulp of input noise.)
-  SimOptions o = Base(3, 120, "warm");
-  o.visibility = 0.7;
-  const SimulatedNetwork sim = Simulate({"threshold", o, {}});
-  int flagged_cameras = 0;
-  for (double rcond : {1e-6, 1e-3, 4e-3, 5e-3}) {
-    for (Method m : {Method::kSeparate, Method::kAccelerated}) {
-      AdjustmentOptions options;
-      options.method = m;
-      options.max_iterations = 6;
-      options.phi_tolerance = 0;  // phi may stall at rounding level: run all 6
-      options.min_reciprocal_condition = rcond;
-      const Pair p = SolveBoth(sim.network, options);
-      const int k[] = {options.max_iterations};
-      ExpectSameSolution("rcond " + std::to_string(rcond) + " " + std::string(MethodName(m)),
-                         Tolerances(sim.network, options, k), p.ref_net, p.ref, p.fast_net, p.fast);
-      flagged_cameras += p.ref.summary.cameras_flagged;
+  // A block's pivot ratio moves while the network is solved (here by up
+  // to 20 %), so each block has an interval: its ratios at the start and
+  // at the end of an unthresholded solve, widened by 5 % each way. The
+  // thresholds are placed in the gaps between the intervals, so that
+  // which blocks fall below is decided by the geometry and not by the
+  // last bits of rounding: at a threshold within rounding of a ratio,
+  // both implementations, or one of them built at another optimisation
+  // level, may decide either way (for the 3x3 point blocks, whose
+  // Jacobi-scaled diagonal is unity, even the pivot order of Eigen's LDLT
+  // is decided by rounding).
+  //
+  // Thresholds above every camera are left out: with all cameras flagged
+  // only the points move, and when phi stops falling is again a matter of
+  // rounding. The two networks were chosen for gaps that flag some of
+  // their cameras and not others.
+  struct Geometry {
+    int cameras;
+    double visibility;
+  };
+  for (const Geometry g : {Geometry{3, 0.7}, Geometry{6, 0.5}}) {
+    SimOptions o = Base(g.cameras, 120, "warm");
+    o.visibility = g.visibility;
+    o.seed = 9;
+    const SimulatedNetwork sim = Simulate({"threshold", o, {}});
+    AdjustmentOptions loose;
+    loose.max_iterations = 6;
+    loose.min_reciprocal_condition = 1e-6;
+    const Pair unthresholded = SolveBoth(sim.network, loose);
+    const BlockRatios start = Ratios(sim.network), end = Ratios(unthresholded.ref_net);
+    struct Interval {
+      double lo, hi;
+    };
+    std::vector<Interval> points, cameras;
+    for (size_t i = 0; i < start.points.size(); ++i) {
+      points.push_back({std::min(start.points[i], end.points[i]) / 1.05,
+                        std::max(start.points[i], end.points[i]) * 1.05});
     }
+    for (size_t j = 0; j < start.cameras.size(); ++j) {
+      cameras.push_back({std::min(start.cameras[j], end.cameras[j]) / 1.05,
+                         std::max(start.cameras[j], end.cameras[j]) * 1.05});
+    }
+    std::vector<Interval> all = points;
+    all.insert(all.end(), cameras.begin(), cameras.end());
+    std::sort(all.begin(), all.end(),
+              [](const Interval& a, const Interval& b) { return a.lo < b.lo; });
+    double camera_high = 0;
+    for (const Interval& c : cameras) camera_high = std::max(camera_high, c.hi);
+    // Thresholds: the middle of every gap between the merged intervals up
+    // to the first one above the strongest camera.
+    std::vector<double> thresholds = {1e-6};
+    double covered = all.front().hi;
+    for (size_t k = 1; k < all.size() && covered <= camera_high; ++k) {
+      if (all[k].lo > covered) thresholds.push_back(std::sqrt(covered * all[k].lo));
+      covered = std::max(covered, all[k].hi);
+    }
+    int thresholds_flagging_cameras = 0;
+    for (double rcond : thresholds) {
+      int expected_cameras = 0, expected_points = 0;
+      for (const Interval& c : cameras) expected_cameras += c.hi < rcond;
+      for (const Interval& p : points) expected_points += p.hi < rcond;
+      if (expected_cameras == g.cameras) continue;
+      for (Method m : {Method::kSeparate, Method::kAccelerated}) {
+        AdjustmentOptions options;
+        options.method = m;
+        options.max_iterations = 6;
+        options.phi_tolerance = 0;  // phi may stall at rounding level: run all 6
+        options.min_reciprocal_condition = rcond;
+        const Pair p = SolveBoth(sim.network, options);
+        const int k[] = {options.max_iterations};
+        const std::string what =
+            "rcond " + std::to_string(rcond) + " " + std::string(MethodName(m));
+        ExpectSameSolution(what, Tolerances(sim.network, options, k), p.ref_net, p.ref, p.fast_net,
+                           p.fast);
+        // A flagged point's rays no longer count, so a camera can only lose
+        // strength: at least the blocks weak on their own are flagged.
+        EXPECT_GE(p.ref.summary.cameras_flagged, expected_cameras) << what;
+        EXPECT_GE(p.ref.summary.points_flagged, expected_points) << what;
+      }
+      thresholds_flagging_cameras += expected_cameras > 0;
+    }
+    EXPECT_GE(thresholds_flagging_cameras, 1) << g.cameras << " cameras";  // the thresholds bit
   }
-  EXPECT_GT(flagged_cameras, 0);  // the thresholds did bite
 }
 
 TEST(SweepKernel, PointBehindACameraIsANumericalFailureInBoth) {
