@@ -5,6 +5,7 @@
 #include <Eigen/Geometry>
 #include <algorithm>
 #include <array>
+#include <bit>
 #include <chrono>
 #include <cmath>
 #include <limits>
@@ -132,9 +133,13 @@ Status SeparateAdjuster::Prepare(const Network& network) {
       camera_obs_[cfill[o.camera]++] = k;
     }
   }
-  weight_.resize(n_observations_);
-  for (int k = 0; k < n_observations_; ++k) {
-    weight_[k] = network.observations[k].sigma_px.array().square().inverse();
+  weight_.resize(n_observations_);  // filled by LoadValues
+  active_rays_.assign(n_points_, 0);
+  active_camera_obs_.assign(n_cameras_, 0);
+  point_prior_.resize(n_points_);
+  for (int i = 0; i < n_points_; ++i) {
+    const Point& p = network.points[i];
+    point_prior_[i] = p.is_control && !p.control.AllFixed() ? 1 : 0;
   }
 
   point_adjusted_mask_.resize(n_points_);
@@ -264,6 +269,9 @@ void SeparateAdjuster::LoadValues(const Network& network) {
     intrinsics_[j] = c.intrinsics;
     params_[j].kind = sweep::ChooseKind(c.intrinsics, b.n_own > 0 || b.group >= 0);
     RefreshCamera(j);
+  }
+  for (int k = 0; k < n_observations_; ++k) {
+    weight_[k] = network.observations[k].sigma_px.array().square().inverse();
   }
   packed_.LoadValues(network, params_);
 }
@@ -775,7 +783,7 @@ void SeparateAdjuster::RunIterations(const Network& network) {
 
 double SeparateAdjuster::FinalPhi(const Network& network) {
   // As ComputePhi, from the scaled residuals r / sigma that the last pass
-  // kept at the final state (sigma_px is part of the structure).
+  // kept at the final state (sigma_px as LoadValues saw it).
   double phi = 0;
   for (int o = 0; o < n_observations_; ++o) {
     ObservationSolution& s = solution_.observations[o];
@@ -886,7 +894,9 @@ void SeparateAdjuster::ComputeCovariances(const Network& network) {
   }
 }
 
-const Solution& SeparateAdjuster::Solve(Network* network) {
+const Solution& SeparateAdjuster::Solve(Network* network) { return Solve(network, {}); }
+
+const Solution& SeparateAdjuster::Solve(Network* network, std::span<const uint8_t> active) {
   Summary& summary = solution_.summary;
   summary.method = options_.method;
   summary.iterations = 0;
@@ -899,6 +909,30 @@ const Solution& SeparateAdjuster::Solve(Network* network) {
   LoadValues(*network);
 
   int used = n_observations_;
+  int parameters = parameter_count_;
+  if (active.size() == static_cast<size_t>(n_observations_)) {
+    std::fill(active_rays_.begin(), active_rays_.end(), 0);
+    std::fill(active_camera_obs_.begin(), active_camera_obs_.end(), 0);
+    for (int o = 0; o < n_observations_; ++o) {
+      const Observation& obs = network->observations[o];
+      if (active[o] != 0) {
+        ++active_rays_[obs.point];
+        ++active_camera_obs_[obs.camera];
+        continue;
+      }
+      solution_.observations[o].used = false;
+      packed_.SetUnused(o);
+      --used;
+    }
+    for (int i = 0; i < n_points_; ++i) {
+      if (active_rays_[i] == 0 && point_prior_[i] == 0) {
+        parameters -= std::popcount(static_cast<unsigned>(point_adjusted_mask_[i]));
+      }
+    }
+    for (int j = 0; j < n_cameras_; ++j) {
+      if (active_camera_obs_[j] == 0) parameters -= camera_blocks_[j].size();
+    }
+  }
   for (int round = 0;; ++round) {
     RunIterations(*network);
     // Residuals and sigma0 at the solution.
@@ -906,7 +940,7 @@ const Solution& SeparateAdjuster::Solve(Network* network) {
     summary.phi = phi;
     // Redundancy (as Redundancy()): 2 per used observation, 1 per weighted
     // control coordinate, minus the parameters, plus 7 for a free network.
-    summary.redundancy = 2 * used + weighted_control_ - parameter_count_ + (free_network_ ? 7 : 0);
+    summary.redundancy = 2 * used + weighted_control_ - parameters + (free_network_ ? 7 : 0);
     summary.sigma0 = summary.redundancy > 0 ? std::sqrt(phi / summary.redundancy) : 0.0;
     summary.outliers = FlagOutliers();
     if (!options_.drop_outliers || summary.outliers == 0 || round >= options_.max_outlier_rounds) {

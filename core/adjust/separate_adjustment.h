@@ -102,6 +102,8 @@
 
 #include <Eigen/Core>
 #include <array>
+#include <cstdint>
+#include <span>
 #include <vector>
 
 #include "core/adjust/adjustment.h"
@@ -123,15 +125,28 @@ class SeparateAdjuster {
 
   // Builds the observation index of `network`'s structure (which cameras see
   // which points, groups, unknowns, the observations' sigma_px) and sizes
-  // all workspaces. Values (poses, coordinates, intrinsics, uv, control
-  // values) may change freely between Prepare and Solve; the structure may
-  // not.
+  // all workspaces. Values (poses, coordinates, intrinsics, uv, sigma_px,
+  // control values) may change freely between Prepare and Solve; the
+  // structure may not.
   Status Prepare(const Network& network);
 
   // Adjusts `network` in place from its current values. The returned
   // solution stays valid until the next call. Outlier re-solves
   // (options.drop_outliers) run inside.
   const Solution& Solve(Network* network);
+
+  // The same with only the observations o whose active[o] is nonzero
+  // (active.size() == observations, else as Solve(network)): the others
+  // are as if absent from the structure (not used, outside phi and the
+  // redundancy). This is how a live network whose structure holds every
+  // camera-target pair solves the frame sets in which only some are seen,
+  // without a Prepare. A point or camera left without active observations
+  // is not counted as an unknown (a point with a weighted-control prior
+  // still is: the prior observes it) and is reported flagged, with 0 rays
+  // for a point. It is not solved: the plain method leaves its value; the
+  // accelerated one carries it along with the whole network's moves (the
+  // similarity correction, Anderson's combination).
+  const Solution& Solve(Network* network, std::span<const uint8_t> active);
 
  private:
   struct CameraBlock {
@@ -207,6 +222,10 @@ class SeparateAdjuster {
   std::vector<int> camera_obs_begin_;  // CSR: observations of camera j
   std::vector<int> camera_obs_;
   std::vector<Eigen::Vector2d> weight_;  // 1 / sigma^2 per observation
+  // Solve(network, active): active rays per point, observations per camera;
+  // per point whether a weighted-control prior observes it.
+  std::vector<int> active_rays_, active_camera_obs_;
+  std::vector<unsigned char> point_prior_;
   std::vector<CameraBlock> camera_blocks_;
   std::vector<GroupBlock> groups_;
   std::vector<int> group_cameras_;                  // members of each group, CSR by GroupBlock

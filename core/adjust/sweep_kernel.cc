@@ -766,6 +766,9 @@ void PackedNetwork::LoadValues(const Network& network, std::span<const CameraPar
     const Intrinsics& in = network.cameras[obs.camera].intrinsics;
     const int s = obs_pos_[o] / W, l = obs_pos_[o] % W;
     double* slot = slot_data_.data() + s * 4 * W + l;
+    // sigma_px is a value: refreshed with the image coordinates.
+    slot[2 * W] = 1.0 / obs.sigma_px[0];
+    slot[3 * W] = 1.0 / obs.sigma_px[1];
     const double su = slot[2 * W], sv = slot[3 * W];
     double u = obs.uv[0], v = obs.uv[1];
     if (c.kind == CameraKind::kOpenCv) {

@@ -195,7 +195,7 @@ struct PassResult {
 class PackedNetwork {
  public:
   // Builds the layout for `network`'s structure (and the observations'
-  // sigma_px, which Prepare fixes). `point_adjusted_mask[i]` bit a:
+  // sigma_px, which LoadValues refreshes). `point_adjusted_mask[i]` bit a:
   // coordinate a of point i is an unknown. Allocates.
   void Build(const Network& network, std::span<const unsigned char> point_adjusted_mask);
 
@@ -271,7 +271,7 @@ class PackedNetwork {
     const int p = obs_pos_[observation];
     return !((slot_behind_[p / kLanes] >> (p % kLanes)) & 1u);
   }
-  // r / sigma (sigma_px as Build saw it).
+  // r / sigma (sigma_px as LoadValues saw it).
   Eigen::Vector2d ObservationScaledResidual(int observation) const {
     const int p = obs_pos_[observation];
     const double* r = residual_.data() + (p / kLanes) * 2 * kLanes + p % kLanes;

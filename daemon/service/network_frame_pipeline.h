@@ -22,6 +22,7 @@
 #include "core/adjust/separate_adjustment.h"
 #include "core/common/result.h"
 #include "core/network/network.h"
+#include "core/pipeline/solution_output.h"
 #include "daemon/config/cell_config.h"
 #include "daemon/output/frame_output.h"
 
@@ -60,11 +61,8 @@ class NetworkFramePipeline {
   NetworkPipelineOptions options_;
   std::mt19937_64 rng_;
   std::normal_distribution<double> noise_{0.0, 1.0};
-  std::vector<double> residual_sq_;  // per point
-  std::vector<bool> point_outlier_;
-  std::vector<int> ray_count_;  // used observations per point
+  SolutionOutput solution_output_;
   output::FrameOutput frame_;
-  std::vector<Rigid3> last_poses_;
 };
 
 }  // namespace sepadj::service

@@ -7,6 +7,8 @@
 #include <atomic>
 #include <cmath>
 #include <cstdlib>
+#include <random>
+#include <string>
 #include <vector>
 
 #include "core/adjust/adjustment.h"
@@ -172,6 +174,156 @@ TEST(SeparateAdjuster, GrossErrorsAreFlaggedAndDropped) {
   // The summary counts every flagged observation, dropped in any round.
   EXPECT_EQ(s.summary.outliers, caught + false_alarms);
   EXPECT_NEAR(s.summary.sigma0, 1.0, 0.1) << "after dropping the gross errors";
+}
+
+// The network without the observations where keep[o] is false, and
+// without the points and cameras left with none (indices remapped).
+struct Reduced {
+  Network network;
+  std::vector<int> point_of;   // reduced point index -> original
+  std::vector<int> camera_of;  // reduced camera index -> original
+};
+
+Reduced Reduce(const Network& net, const std::vector<uint8_t>& keep) {
+  std::vector<int> rays(net.points.size(), 0), seen(net.cameras.size(), 0);
+  for (size_t o = 0; o < net.observations.size(); ++o) {
+    if (!keep[o]) continue;
+    ++rays[net.observations[o].point];
+    ++seen[net.observations[o].camera];
+  }
+  Reduced r;
+  r.network.meta = net.meta;
+  std::vector<int> new_point(net.points.size(), -1), new_camera(net.cameras.size(), -1);
+  for (size_t i = 0; i < net.points.size(); ++i) {
+    if (rays[i] == 0) continue;
+    new_point[i] = static_cast<int>(r.network.points.size());
+    r.network.points.push_back(net.points[i]);
+    r.point_of.push_back(static_cast<int>(i));
+  }
+  for (size_t j = 0; j < net.cameras.size(); ++j) {
+    if (seen[j] == 0) continue;
+    new_camera[j] = static_cast<int>(r.network.cameras.size());
+    r.network.cameras.push_back(net.cameras[j]);
+    r.camera_of.push_back(static_cast<int>(j));
+  }
+  for (size_t o = 0; o < net.observations.size(); ++o) {
+    if (!keep[o]) continue;
+    Observation ob = net.observations[o];
+    ob.point = new_point[ob.point];
+    ob.camera = new_camera[ob.camera];
+    r.network.observations.push_back(ob);
+  }
+  return r;
+}
+
+TEST(SeparateAdjuster, ActiveObservationsSolveAsTheReducedNetwork) {
+  // A live network holds every camera-target pair; a frame set sees some.
+  // Solving with an activity mask must give what preparing the network
+  // without the inactive observations (and without the points and cameras
+  // they leave unobserved) gives, to rounding.
+  for (SimDatum datum : {SimDatum::kFixedControl, SimDatum::kWeightedControl, SimDatum::kFree}) {
+    for (Method method : {Method::kSeparate, Method::kAccelerated}) {
+      SCOPED_TRACE(std::string(MethodName(method)) + " datum " +
+                   std::to_string(static_cast<int>(datum)));
+      const SimulatedNetwork sim = Make(5, 80, datum, "warm", 21);
+      const Network& net = sim.network;
+      std::vector<uint8_t> active(net.observations.size(), 1);
+      std::mt19937_64 rng(5);
+      std::bernoulli_distribution drop(0.15);
+      for (size_t o = 0; o < active.size(); ++o) active[o] = drop(rng) ? 0 : 1;
+      // Camera 4 is missing from this frame set, and so are all rays of
+      // two non-control points.
+      std::vector<int> hidden;
+      for (size_t i = 0; i < net.points.size() && hidden.size() < 2; ++i) {
+        if (!net.points[i].is_control) hidden.push_back(static_cast<int>(i));
+      }
+      for (size_t o = 0; o < active.size(); ++o) {
+        const Observation& ob = net.observations[o];
+        if (ob.camera == 4 || ob.point == hidden[0] || ob.point == hidden[1]) active[o] = 0;
+      }
+      AdjustmentOptions options;
+      options.method = method;
+      options.max_iterations = 500;
+      options.phi_tolerance = 1e-12;
+      const Reduced reduced = Reduce(net, active);
+      ASSERT_EQ(reduced.network.cameras.size(), 4u);
+      Network small = reduced.network;
+      SeparateAdjuster reference(options);
+      ASSERT_TRUE(reference.Prepare(small).ok());
+      const Solution& want = reference.Solve(&small);
+
+      Network live = net;
+      SeparateAdjuster adjuster(options);
+      ASSERT_TRUE(adjuster.Prepare(live).ok());
+      const Solution& got = adjuster.Solve(&live, active);
+      EXPECT_EQ(got.summary.redundancy, want.summary.redundancy);
+      EXPECT_NEAR(got.summary.phi, want.summary.phi, 1e-8 * want.summary.phi);
+      EXPECT_NEAR(got.summary.sigma0, want.summary.sigma0, 1e-8 * want.summary.sigma0);
+      EXPECT_EQ(got.summary.converged, want.summary.converged);
+      for (size_t k = 0; k < reduced.point_of.size(); ++k) {
+        const int i = reduced.point_of[k];
+        EXPECT_LT((live.points[i].xyz - small.points[k].xyz).norm(), 1e-6) << "point " << i;
+        EXPECT_EQ(got.points[i].rays, want.points[k].rays) << "point " << i;
+        EXPECT_EQ(got.points[i].flagged, want.points[k].flagged) << "point " << i;
+      }
+      for (size_t k = 0; k < reduced.camera_of.size(); ++k) {
+        const int j = reduced.camera_of[k];
+        EXPECT_LT((live.cameras[j].cam_from_world.translation -
+                   small.cameras[k].cam_from_world.translation)
+                      .norm(),
+                  1e-6)
+            << "camera " << j;
+      }
+      // What no active observation sees is flagged and not solved: the
+      // plain method leaves it where it was; the accelerated one carries it
+      // along with the whole network's similarity correction and Anderson
+      // combination, which stay small near the solution.
+      const double carried = method == Method::kSeparate ? 0.0 : 0.5;
+      for (int i : hidden) {
+        EXPECT_EQ(got.points[i].rays, 0);
+        EXPECT_TRUE(got.points[i].flagged);
+        EXPECT_LE((live.points[i].xyz - net.points[i].xyz).norm(), carried) << i;
+      }
+      EXPECT_TRUE(got.cameras[4].flagged);
+      EXPECT_LE(
+          (live.cameras[4].cam_from_world.translation - net.cameras[4].cam_from_world.translation)
+              .norm(),
+          carried);
+      for (size_t o = 0; o < active.size(); ++o) {
+        if (!active[o]) {
+          EXPECT_FALSE(got.observations[o].used) << o;
+        }
+      }
+    }
+  }
+}
+
+TEST(SeparateAdjuster, SigmaPxIsAValueBetweenSolves) {
+  // Centroiding gives each frame's observations their own sigma_px: a
+  // solve after changing them equals a fresh Prepare with the new ones.
+  const SimulatedNetwork sim = Make(4, 60, SimDatum::kFixedControl, "warm", 22);
+  Network a = sim.network;
+  AdjustmentOptions options;
+  options.phi_tolerance = 1e-12;
+  options.max_iterations = 200;
+  SeparateAdjuster live(options);
+  ASSERT_TRUE(live.Prepare(a).ok());
+  const double phi_before = live.Solve(&a).summary.phi;
+  a = sim.network;
+  std::mt19937_64 rng(3);
+  std::uniform_real_distribution<double> sigma(0.02, 0.2);
+  for (Observation& o : a.observations) o.sigma_px = Eigen::Vector2d(sigma(rng), sigma(rng));
+  Network b = a;
+  const Solution& got = live.Solve(&a);
+  SeparateAdjuster fresh(options);
+  ASSERT_TRUE(fresh.Prepare(b).ok());
+  const Solution& want = fresh.Solve(&b);
+  EXPECT_NEAR(got.summary.phi, want.summary.phi, 1e-9 * want.summary.phi);
+  // The new weights changed phi: the check above is not of equal weights.
+  EXPECT_GT(std::abs(got.summary.phi - phi_before), 0.1 * phi_before);
+  for (size_t i = 0; i < a.points.size(); ++i) {
+    EXPECT_LT((a.points[i].xyz - b.points[i].xyz).norm(), 1e-9) << i;
+  }
 }
 
 }  // namespace

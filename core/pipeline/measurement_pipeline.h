@@ -1,0 +1,155 @@
+// The per-frame-set measurement pipeline (DESIGN.md "Data flow"): one
+// synchronised frame set in, one FrameOutput out.
+//
+//   1. centroiding of every present camera's image (CentroidDetector), the
+//      cameras spread over `threads` threads (the caller's and
+//      threads - 1 workers started at Create);
+//   2. correspondence per camera (KnownTargetMatcher): the cell's targets,
+//      at their current coordinates (control values; the part's targets
+//      where the last frame measured them, else their nominal start), are
+//      projected with the camera's current pose and labelled one-to-one
+//      when unambiguous;
+//   3. the separate adjustment (SeparateAdjuster, the configured method and
+//      budget) of the live network — every camera-target pair is in its
+//      structure, the pairs matched in this frame set are the active
+//      observations (Solve(network, active)), each weighted by its
+//      centroid's sigma_px — warm-started from the previous frame's points
+//      and poses. Datum: the control targets (fixed or weighted), or fixed
+//      cameras; the poses of the other cameras are re-oriented every frame;
+//   4. the output (SolutionOutput): targets with their covariance, flags,
+//      solver figures, poses, and the latency of each stage.
+//
+// Degraded operation is explicit: a camera absent from the set (or whose
+// image cannot be processed) contributes nothing, its pose is held, and
+// the frame carries kFrameCameraMissing; a target matched in fewer than
+// two cameras is unmeasured (kTargetTooFewRays, no coordinates). A target
+// that is not measured keeps its last coordinates as the prediction for
+// the next frame (the matcher's gate must cover its motion meanwhile).
+//
+// Not here (issue 3): new targets (multi-view matching: every target must
+// be in the cell's list), re-orientation of a bumped camera by robust
+// resection (its targets then stay unmatched: the camera drops out, the
+// rest goes on).
+//
+// Real-time path: Process allocates nothing, takes no lock a slower thread
+// holds (the workers are woken by semaphores and only run centroiding) and
+// does no I/O. Create allocates. Process is called from one thread.
+#pragma once
+
+#include <Eigen/Core>
+#include <atomic>
+#include <cstdint>
+#include <memory>
+#include <semaphore>
+#include <span>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "core/adjust/adjustment.h"
+#include "core/adjust/separate_adjustment.h"
+#include "core/common/image_view.h"
+#include "core/common/result.h"
+#include "core/detect/centroid_detector.h"
+#include "core/match/known_target_matcher.h"
+#include "core/network/network.h"
+#include "core/pipeline/frame_output.h"
+#include "core/pipeline/solution_output.h"
+
+namespace sepadj {
+
+struct CellTarget {
+  int64_t id = 0;
+  Eigen::Vector3d xyz = Eigen::Vector3d::Zero();  // control value, or nominal start
+  bool control = false;
+  Eigen::Vector3d sigma = Eigen::Vector3d::Zero();  // control: 0 = coordinate fixed
+};
+
+enum class PipelineDatum { kControl, kFixedCameras };
+
+struct PipelineOptions {
+  DetectorOptions detector;
+  MatchOptions match;
+  AdjustmentOptions adjustment;  // method separate or accelerated
+  PipelineDatum datum = PipelineDatum::kControl;
+  // Floor of an observation's sigma_px (the centroid's own estimate can be
+  // optimistic for very bright targets: calibration and model errors).
+  double min_sigma_px = 0.01;
+  int threads = 2;  // 1..16: centroiding threads, the caller's included
+
+  Status Validate() const;
+};
+
+// One camera's image of a frame set; absent when !present.
+struct CameraImage {
+  bool present = false;
+  ImageView view;
+  int64_t timestamp_ns = 0;
+};
+
+class MeasurementPipeline {
+ public:
+  // `cameras`: the cell's cameras (calibration, image size, starting pose;
+  // `fixed` is set from the datum). Errors: invalid options, no cameras, a
+  // target list without enough control for the datum, duplicate ids.
+  static Result<std::unique_ptr<MeasurementPipeline>> Create(const std::vector<Camera>& cameras,
+                                                             const std::vector<CellTarget>& targets,
+                                                             const PipelineOptions& options);
+  ~MeasurementPipeline();
+  MeasurementPipeline(const MeasurementPipeline&) = delete;
+  MeasurementPipeline& operator=(const MeasurementPipeline&) = delete;
+
+  // Processes one frame set (images in camera order, size cameras()).
+  // `sync_us` is the time the set waited in synchronisation (reported as
+  // the sync stage). The output stays valid until the next call.
+  const output::FrameOutput& Process(std::span<const CameraImage> images, uint64_t sequence,
+                                     int64_t capture_time_ns, float sync_us = 0) noexcept;
+
+  // New solver / matching settings (SIGHUP): from the next frame set.
+  Status SetAdjustmentOptions(const AdjustmentOptions& options);
+  Status SetMatchOptions(const MatchOptions& options);
+
+  int cameras() const { return static_cast<int>(network_.cameras.size()); }
+  // The live network: current poses and target coordinates.
+  const Network& network() const { return network_; }
+  // Per camera, from the last Process: its detection and match summaries.
+  const DetectionSummary& detection_summary(int camera) const {
+    return detectors_[camera].summary();
+  }
+  const MatchSummary& match_summary(int camera) const { return matchers_[camera].summary(); }
+  // Per camera: whether it contributed to the last frame set.
+  bool camera_used(int camera) const { return camera_ok_[camera] != 0; }
+
+ private:
+  MeasurementPipeline() = default;
+  void DetectCamera(int j) noexcept;
+  void WorkerLoop(int worker) noexcept;
+
+  PipelineOptions options_;
+  Network network_;
+  std::vector<CentroidDetector> detectors_;
+  std::vector<KnownTargetMatcher> matchers_;
+  SeparateAdjuster adjuster_;
+  SolutionOutput solution_output_;
+  output::FrameOutput frame_;
+  std::vector<uint8_t> active_;      // per observation
+  std::vector<KnownTarget> known_;   // per point, current coordinates
+  std::vector<Eigen::Vector2d> uv_;  // detections of one camera
+  std::vector<unsigned char> camera_ok_;
+  std::vector<Status> detect_status_;  // per camera, from the last Process
+  // The state before the solve, restored when it fails.
+  std::vector<Eigen::Vector3d> previous_xyz_;
+  std::vector<Rigid3> previous_pose_;
+  // Observation index of (camera j, point i): j * points + i.
+  int points_ = 0;
+
+  // Centroiding workers.
+  std::span<const CameraImage> images_;
+  std::atomic<int> next_camera_{0};
+  std::vector<std::thread> workers_;
+  std::unique_ptr<std::counting_semaphore<64>> work_;
+  std::unique_ptr<std::counting_semaphore<64>> done_;
+  std::atomic<bool> stop_{false};
+};
+
+}  // namespace sepadj

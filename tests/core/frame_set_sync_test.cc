@@ -1,0 +1,250 @@
+// Frame-set synchronisation: complete, partial, dropped, late and duplicate
+// frames, both modes, ordering, and that every frame is either handed out
+// in a set or given back as discarded (none lost).
+#include "core/sync/frame_set_sync.h"
+
+#include <gtest/gtest.h>
+
+#include <algorithm>
+#include <random>
+#include <set>
+#include <vector>
+
+#include "tests/support/allocation_counter.h"
+
+namespace sepadj {
+namespace {
+
+constexpr int64_t kMs = 1'000'000;
+
+FrameSetSync Make(const SyncOptions& options, int cameras) {
+  auto sync = FrameSetSync::Create(options, cameras);
+  EXPECT_TRUE(sync.ok()) << (sync.ok() ? "" : sync.error().message);
+  return std::move(sync).value();
+}
+
+TEST(FrameSetSync, CompleteSetsLeaveAtOnceInOrder) {
+  FrameSetSync sync = Make({}, 3);
+  FrameSet set = sync.MakeFrameSet();
+  int handle = 0;
+  // Two instants interleaved, cameras in a different order each time.
+  for (int c : {2, 0}) ASSERT_TRUE(sync.Add({c, 10, 1000 + c, handle++}, 0).ok());
+  for (int c : {1, 0, 2}) ASSERT_TRUE(sync.Add({c, 11, 2000 + c, handle++}, 0).ok());
+  // Set 10 lacks camera 1, which already delivered 11: as complete as it gets.
+  ASSERT_TRUE(sync.Pop(0, &set));
+  EXPECT_EQ(set.key, 10);
+  EXPECT_EQ(set.present, 2);
+  EXPECT_EQ(set.handle[0], 1);
+  EXPECT_EQ(set.handle[1], -1);
+  EXPECT_EQ(set.handle[2], 0);
+  EXPECT_EQ(set.timestamp_ns, 1001);  // mean of 1000 and 1002
+  ASSERT_TRUE(sync.Pop(0, &set));
+  EXPECT_EQ(set.key, 11);
+  EXPECT_EQ(set.present, 3);
+  EXPECT_EQ(set.sequence, 11u);
+  EXPECT_FALSE(sync.Pop(0, &set));
+  EXPECT_EQ(sync.stats().complete, 1u);
+  EXPECT_EQ(sync.stats().partial, 1u);
+}
+
+TEST(FrameSetSync, IncompleteSetWaitsThenPartialOrDropped) {
+  for (bool partial : {true, false}) {
+    SyncOptions o;
+    o.max_wait_ns = 20 * kMs;
+    o.partial = partial;
+    o.min_cameras = 2;
+    FrameSetSync sync = Make(o, 3);
+    FrameSet set = sync.MakeFrameSet();
+    ASSERT_TRUE(sync.Add({0, 5, 0, 100}, 0).ok());
+    ASSERT_TRUE(sync.Add({1, 5, 0, 101}, 1 * kMs).ok());
+    EXPECT_FALSE(sync.Pop(19 * kMs, &set));  // camera 2 may still come
+    if (partial) {
+      ASSERT_TRUE(sync.Pop(20 * kMs, &set));
+      EXPECT_EQ(set.present, 2);
+      EXPECT_EQ(set.handle[2], -1);
+      EXPECT_TRUE(sync.discarded().empty());
+    } else {
+      EXPECT_FALSE(sync.Pop(20 * kMs, &set));
+      const std::vector<int> d(sync.discarded().begin(), sync.discarded().end());
+      EXPECT_EQ(d, (std::vector<int>{100, 101}));
+      EXPECT_EQ(sync.stats().dropped, 1u);
+    }
+    // Camera 2's frame arrives after the set has gone: late, given back.
+    sync.ClearDiscarded();
+    ASSERT_TRUE(sync.Add({2, 5, 0, 102}, 25 * kMs).ok());
+    EXPECT_EQ(sync.stats().late, 1u);
+    ASSERT_EQ(sync.discarded().size(), 1u);
+    EXPECT_EQ(sync.discarded()[0], 102);
+  }
+}
+
+TEST(FrameSetSync, TooFewCamerasIsDroppedEvenWhenPartial) {
+  SyncOptions o;
+  o.min_cameras = 2;
+  o.max_wait_ns = 0;
+  FrameSetSync sync = Make(o, 3);
+  FrameSet set = sync.MakeFrameSet();
+  ASSERT_TRUE(sync.Add({1, 7, 0, 9}, 0).ok());
+  EXPECT_FALSE(sync.Pop(0, &set));
+  EXPECT_EQ(sync.stats().dropped, 1u);
+  ASSERT_EQ(sync.discarded().size(), 1u);
+}
+
+TEST(FrameSetSync, DuplicateFrameOfACameraIsDiscarded) {
+  FrameSetSync sync = Make({}, 2);
+  ASSERT_TRUE(sync.Add({0, 3, 0, 1}, 0).ok());
+  ASSERT_TRUE(sync.Add({0, 3, 0, 2}, 0).ok());
+  EXPECT_EQ(sync.stats().duplicates, 1u);
+  ASSERT_EQ(sync.discarded().size(), 1u);
+  EXPECT_EQ(sync.discarded()[0], 2);
+}
+
+TEST(FrameSetSync, SequenceOffsetsAlignCameras) {
+  SyncOptions o;
+  o.sequence_offset = {0, -1000};  // camera 1's counter started at 1000
+  FrameSetSync sync = Make(o, 2);
+  FrameSet set = sync.MakeFrameSet();
+  ASSERT_TRUE(sync.Add({0, 4, 0, 1}, 0).ok());
+  ASSERT_TRUE(sync.Add({1, 1004, 0, 2}, 0).ok());
+  ASSERT_TRUE(sync.Pop(0, &set));
+  EXPECT_EQ(set.key, 4);
+  EXPECT_EQ(set.present, 2);
+}
+
+TEST(FrameSetSync, TimestampModeGroupsWithinTolerance) {
+  SyncOptions o;
+  o.mode = SyncMode::kTimestamp;
+  o.tolerance_ns = 500'000;  // 0.5 ms
+  FrameSetSync sync = Make(o, 3);
+  FrameSet set = sync.MakeFrameSet();
+  // 30 Hz, each camera's clock jittered by up to 0.2 ms; sequences unrelated.
+  const int64_t period = 33'333'333;
+  int handle = 0;
+  for (int k = 0; k < 3; ++k) {
+    for (int c = 0; c < 3; ++c) {
+      const int64_t jitter = (c - 1) * 200'000;
+      ASSERT_TRUE(
+          sync.Add({c, static_cast<uint64_t>(77 * c + k), k * period + jitter, handle++}, 0).ok());
+    }
+  }
+  for (int k = 0; k < 3; ++k) {
+    ASSERT_TRUE(sync.Pop(0, &set)) << k;
+    EXPECT_EQ(set.present, 3);
+    EXPECT_EQ(set.timestamp_ns, k * period);
+    for (int c = 0; c < 3; ++c) EXPECT_EQ(set.handle[c], 3 * k + c);
+  }
+  // Frames 1 ms apart are two instants, each alone below min_cameras.
+  ASSERT_TRUE(sync.Add({0, 0, 3 * period, 50}, 0).ok());
+  ASSERT_TRUE(sync.Add({1, 0, 3 * period + 1'000'000, 51}, 0).ok());
+  EXPECT_FALSE(sync.Flush(&set));
+  EXPECT_EQ(sync.stats().dropped, 2u);
+  EXPECT_EQ(sync.discarded().size(), 2u);
+}
+
+TEST(FrameSetSync, FullSlotsEvictTheOldestSet) {
+  SyncOptions o;
+  o.max_pending = 2;
+  o.max_wait_ns = 1000 * kMs;
+  FrameSetSync sync = Make(o, 2);
+  FrameSet set = sync.MakeFrameSet();
+  ASSERT_TRUE(sync.Add({0, 1, 0, 1}, 0).ok());
+  ASSERT_TRUE(sync.Add({0, 2, 0, 2}, 0).ok());
+  ASSERT_TRUE(sync.Add({0, 3, 0, 3}, 0).ok());  // no slot: set 1 is evicted
+  EXPECT_EQ(sync.stats().evicted, 1u);
+  ASSERT_EQ(sync.discarded().size(), 1u);
+  EXPECT_EQ(sync.discarded()[0], 1);
+  sync.ClearDiscarded();
+  ASSERT_TRUE(sync.Add({1, 2, 0, 4}, 0).ok());
+  ASSERT_TRUE(sync.Pop(0, &set));
+  EXPECT_EQ(set.key, 2);
+  EXPECT_EQ(set.present, 2);
+}
+
+TEST(FrameSetSync, EveryFrameIsHandedOutOrDiscardedAndSetsAreOrdered) {
+  // Random arrival order, losses and delays over 4 cameras: each frame's
+  // handle comes back exactly once, sets leave in increasing key order.
+  SyncOptions o;
+  o.max_wait_ns = 5 * kMs;
+  o.max_pending = 4;
+  FrameSetSync sync = Make(o, 4);
+  FrameSet set = sync.MakeFrameSet();
+  std::mt19937_64 rng(11);
+  std::bernoulli_distribution lost(0.1);
+  std::uniform_int_distribution<int> delay(0, 3);
+  struct Arrival {
+    int64_t at;
+    SyncFrame f;
+  };
+  std::vector<Arrival> arrivals;
+  int handle = 0;
+  int64_t last_arrival[4] = {};  // each camera delivers in order
+  for (int k = 0; k < 400; ++k) {
+    for (int c = 0; c < 4; ++c) {
+      if (lost(rng)) continue;
+      const int64_t at = std::max(last_arrival[c], k * kMs + delay(rng) * kMs);
+      last_arrival[c] = at;
+      arrivals.push_back({at, {c, static_cast<uint64_t>(k), k, handle++}});
+    }
+  }
+  std::stable_sort(arrivals.begin(), arrivals.end(),
+                   [](const Arrival& a, const Arrival& b) { return a.at < b.at; });
+  std::multiset<int> returned;
+  int64_t last_key = -1;
+  auto drain = [&](int64_t now) {
+    while (sync.Pop(now, &set)) {
+      EXPECT_GT(set.key, last_key);
+      last_key = set.key;
+      for (int h : set.handle) {
+        if (h >= 0) returned.insert(h);
+      }
+    }
+    for (int h : sync.discarded()) returned.insert(h);
+    sync.ClearDiscarded();
+  };
+  for (const Arrival& a : arrivals) {
+    ASSERT_TRUE(sync.Add(a.f, a.at).ok());
+    drain(a.at);
+  }
+  while (sync.Flush(&set)) {
+    EXPECT_GT(set.key, last_key);
+    last_key = set.key;
+    for (int h : set.handle) {
+      if (h >= 0) returned.insert(h);
+    }
+  }
+  for (int h : sync.discarded()) returned.insert(h);
+  ASSERT_EQ(returned.size(), arrivals.size());
+  for (const Arrival& a : arrivals) EXPECT_EQ(returned.count(a.f.handle), 1u) << a.f.handle;
+  // With 10 % of the frames lost, 0.9^4 of the sets are complete (262 of
+  // 400 expected); none is closed before its frames could arrive.
+  const SyncStats& s = sync.stats();
+  EXPECT_GT(s.complete, 230u);
+  EXPECT_GT(s.partial, 90u);
+  EXPECT_EQ(s.complete + s.partial + s.dropped, 400u);
+}
+
+TEST(FrameSetSync, AddAndPopAllocateNothing) {
+  FrameSetSync sync = Make({}, 4);
+  FrameSet set = sync.MakeFrameSet();
+  int handle = 0;
+  test_support::AllocationScope allocations;
+  for (int k = 0; k < 100; ++k) {
+    for (int c = 0; c < 4; ++c) {
+      ASSERT_TRUE(sync.Add({c, static_cast<uint64_t>(k), 0, handle++}, 0).ok());
+    }
+    ASSERT_TRUE(sync.Pop(0, &set));
+    sync.ClearDiscarded();
+  }
+  EXPECT_EQ(allocations.count(), 0);
+}
+
+TEST(FrameSetSync, InvalidOptionsAreNamed) {
+  SyncOptions o;
+  o.min_cameras = 5;
+  auto sync = FrameSetSync::Create(o, 4);
+  ASSERT_FALSE(sync.ok());
+  EXPECT_EQ(sync.error().message, "sync: min_cameras must be 1..4, got 5");
+}
+
+}  // namespace
+}  // namespace sepadj
