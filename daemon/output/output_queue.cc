@@ -1,5 +1,7 @@
 #include "daemon/output/output_queue.h"
 
+#include <chrono>
+
 namespace sepadj::output {
 
 OutputQueue::OutputQueue(const OutputQueueOptions& options, std::vector<FrameSink*> sinks)
@@ -22,6 +24,16 @@ bool OutputQueue::TryPush(const FrameOutput& frame) noexcept {
   head_.store(head + 1, std::memory_order_release);
   work_.release();
   return true;
+}
+
+void OutputQueue::Push(const FrameOutput& frame) noexcept {
+  const uint64_t head = head_.load(std::memory_order_relaxed);
+  while (head - tail_.load(std::memory_order_acquire) >= slots_.size()) {
+    std::this_thread::sleep_for(std::chrono::microseconds(50));
+  }
+  slots_[head % slots_.size()].CopyFrom(frame);
+  head_.store(head + 1, std::memory_order_release);
+  work_.release();
 }
 
 void OutputQueue::PostStatus(const StatusOutput& status) {

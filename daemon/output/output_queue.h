@@ -55,6 +55,9 @@ class OutputQueue {
   // Never blocks, no allocation within the reserved sizes. One producer
   // thread only.
   bool TryPush(const FrameOutput& frame) noexcept;
+  // Replay and validation, where no frame may be lost: waits (polling)
+  // until a slot is free. Never on a live camera's frame path.
+  void Push(const FrameOutput& frame) noexcept;
 
   // Any thread: the latest status, written after the frames queued before
   // it; the queue fills in frames_published and frames_dropped.

@@ -4,12 +4,14 @@
 //   sepadjd [--config FILE]         run (default /etc/sepadj/sepadj.yaml)
 //       [--network-source NET.json [--frames N] [--rate-hz R] [--noise-px S]]
 //
-// The camera pipeline (frame sources -> centroiding -> correspondence, the
-// acquisition and imaging work) is not in this build yet: without a
-// source sepadjd says so and exits 1. --network-source is an honest bridge
+// It measures the cell of the configuration: a frame source per camera
+// (the configured driver: aravis, libcamera, player, synthetic), frame-set
+// sync, centroiding, correspondence, the separate adjustment, published
+// (service/cell_runner.h). When every source has ended (a recording played
+// once) it stops as on SIGTERM. --network-source is a bridge instead
 // (service/network_frame_pipeline.h): each frame set is a network file's
 // observations solved with the cell's solver settings, warm-started, and
-// published like a camera frame set would be.
+// published like a camera frame set.
 //
 // Service protocol (Type=notify, sd_notify via libsystemd):
 //   READY=1      once the first frame set is solved and handed to the output
@@ -30,6 +32,8 @@
 #include <spdlog/spdlog.h>
 
 #include <CLI/CLI.hpp>
+#include <algorithm>
+#include <atomic>
 #include <chrono>
 #include <cstdio>
 #include <memory>
@@ -41,6 +45,7 @@
 #include "daemon/dds/dds_publisher.h"
 #include "daemon/output/output_queue.h"
 #include "daemon/output/results_file.h"
+#include "daemon/service/cell_runner.h"
 #include "daemon/service/network_frame_pipeline.h"
 #include "daemon/service/notifier.h"
 
@@ -77,6 +82,28 @@ int CheckConfig(const std::string& path) {
 
 void SetLogLevel(const std::string& level) { spdlog::set_level(spdlog::level::from_str(level)); }
 
+// What the main loop reports, updated with every frame set on whichever
+// thread produced it (real-time safe: atomics only).
+struct FrameStats {
+  std::atomic<uint64_t> frame_sets{0};
+  std::atomic<uint64_t> not_converged{0};
+  std::atomic<int64_t> last_frame_ns{0};  // steady clock
+  std::atomic<double> sigma0{0};
+  std::atomic<int> measured{0};
+
+  void Account(const output::FrameOutput& frame) noexcept {
+    int measured_now = 0;
+    for (const output::TargetOutput& t : frame.targets) {
+      measured_now += (t.flags & output::kTargetMeasured) ? 1 : 0;
+    }
+    measured.store(measured_now, std::memory_order_relaxed);
+    sigma0.store(frame.solver.sigma0, std::memory_order_relaxed);
+    if (!frame.solver.converged) not_converged.fetch_add(1, std::memory_order_relaxed);
+    last_frame_ns.store(Clock::now().time_since_epoch().count(), std::memory_order_relaxed);
+    frame_sets.fetch_add(1, std::memory_order_release);
+  }
+};
+
 int Run(const Args& args) {
   // Block before any thread exists so that every thread inherits the mask.
   sigset_t signals;
@@ -95,26 +122,35 @@ int Run(const Args& args) {
   SetLogLevel(cell.logging.level);
   service::Notifier notifier;
 
-  if (args.network_source.empty()) {
-    const std::string message =
-        "no frame source: the camera pipeline (frame sources, centroiding, correspondence) is "
-        "not part of this build yet; run with --network-source NET.json to solve a network "
-        "file per frame";
-    spdlog::error("{}", message);
-    notifier.SetStatus(message);
-    return 1;
+  // The frame producer: the cell's cameras, or the network-file bridge.
+  std::unique_ptr<service::NetworkFramePipeline> bridge;
+  std::unique_ptr<service::CellRunner> runner;
+  size_t max_targets = 0;
+  std::vector<std::string> camera_ids;
+  if (!args.network_source.empty()) {
+    service::NetworkPipelineOptions pipeline_options;
+    pipeline_options.noise_px = args.noise_px;
+    Result<std::unique_ptr<service::NetworkFramePipeline>> created =
+        service::NetworkFramePipeline::Create(args.network_source, cell.solver, pipeline_options);
+    if (!created.ok()) {
+      std::fprintf(stderr, "%s\n", created.error().message.c_str());
+      return 2;
+    }
+    bridge = std::move(created.value());
+    max_targets = bridge->network().points.size();
+    camera_ids = bridge->CameraIds();
+  } else {
+    Result<std::unique_ptr<service::CellRunner>> created =
+        service::CellRunner::Create(cell, service::RunnerOptions{});
+    if (!created.ok()) {
+      std::fprintf(stderr, "%s\n", created.error().message.c_str());
+      notifier.SetStatus(created.error().message);
+      return 2;
+    }
+    runner = std::move(created.value());
+    max_targets = runner->max_targets();
+    camera_ids = runner->camera_ids();
   }
-  service::NetworkPipelineOptions pipeline_options;
-  pipeline_options.noise_px = args.noise_px;
-  Result<std::unique_ptr<service::NetworkFramePipeline>> created =
-      service::NetworkFramePipeline::Create(args.network_source, cell.solver, pipeline_options);
-  if (!created.ok()) {
-    std::fprintf(stderr, "%s\n", created.error().message.c_str());
-    return 2;
-  }
-  service::NetworkFramePipeline& pipeline = **created;
-  const size_t max_targets = pipeline.network().points.size();
-  const std::vector<std::string> camera_ids = pipeline.CameraIds();
 
   std::vector<output::FrameSink*> sinks;
   std::unique_ptr<dds::DdsPublisher> publisher;
@@ -158,9 +194,26 @@ int Run(const Args& args) {
     queue.PostStatus(status);
   };
   post_status(output::DaemonState::kStarting, "starting");
-  spdlog::info("sepadjd: system {}, {} cameras, {} targets from {}, DDS {} (domain {})",
-               cell.system_id, camera_ids.size(), max_targets, args.network_source,
+  spdlog::info("sepadjd: system {}, {} cameras, {} targets, {}, DDS {} (domain {})", cell.system_id,
+               camera_ids.size(), max_targets,
+               bridge ? "frames from " + args.network_source : std::string("camera pipeline"),
                cell.outputs.dds.enabled ? "on" : "off", cell.outputs.dds.domain);
+
+  FrameStats stats;
+  if (runner) {
+    Status started = runner->Start([&](const output::FrameOutput& frame) {
+      queue.TryPush(frame);  // never blocks: a full queue drops and counts
+      stats.Account(frame);
+    });
+    if (!started.ok()) {
+      spdlog::error("sepadjd: {}", started.message());
+      notifier.SetStatus(started.message());
+      post_status(output::DaemonState::kStopping, started.message());
+      runner->Stop();
+      queue.Stop();
+      return 1;
+    }
+  }
 
   const uint64_t watchdog_us = service::Notifier::WatchdogIntervalUs();
   const auto period = std::chrono::duration_cast<Clock::duration>(
@@ -169,46 +222,60 @@ int Run(const Args& args) {
   Clock::time_point next_frame = Clock::now();
   Clock::time_point next_status = next_frame + std::chrono::seconds(1);
   Clock::time_point next_watchdog = next_frame;
-  Clock::time_point last_frame_time{};
-  uint64_t sequence = 0, frames_in_second = 0;
+  uint64_t sequence = 0, frame_sets_at_last_status = 0;
   bool ready = false, stopping = false;
-  double last_sigma0 = 0;
-  int last_measured = 0;
 
   while (!stopping) {
     const Clock::time_point now = Clock::now();
-    const bool more_frames = args.frames == 0 || sequence < args.frames;
+    const bool more_frames = bridge && (args.frames == 0 || sequence < args.frames);
     if (more_frames && now >= next_frame) {
-      const output::FrameOutput& frame = pipeline.SolveFrame(++sequence, RealtimeNs());
+      const output::FrameOutput& frame = bridge->SolveFrame(++sequence, RealtimeNs());
       queue.TryPush(frame);
-      ++status.frame_sets;
-      ++frames_in_second;
-      if (!frame.solver.converged) ++status.frames_not_converged;
-      last_sigma0 = frame.solver.sigma0;
-      last_measured = 0;
-      for (const output::TargetOutput& t : frame.targets) {
-        last_measured += (t.flags & output::kTargetMeasured) ? 1 : 0;
-      }
-      last_frame_time = Clock::now();
-      for (output::CameraStatusOutput& c : status.cameras) ++c.frames;
+      stats.Account(frame);
       next_frame += period;
-      if (next_frame < last_frame_time) next_frame = last_frame_time;  // overrun: no burst
-      if (!ready) {
-        ready = true;
-        post_status(output::DaemonState::kRunning, "running");
-        notifier.Ready();
-        spdlog::info("sepadjd: first frame solved, ready");
-      }
+      if (next_frame < Clock::now()) next_frame = Clock::now();  // overrun: no burst
+    }
+    const uint64_t frame_sets = stats.frame_sets.load(std::memory_order_acquire);
+    const Clock::time_point last_frame_time{
+        Clock::duration(stats.last_frame_ns.load(std::memory_order_relaxed))};
+    if (!ready && frame_sets > 0) {
+      ready = true;
+      post_status(output::DaemonState::kRunning, "running");
+      notifier.Ready();
+      spdlog::info("sepadjd: first frame set solved, ready");
     }
     if (now >= next_status) {
-      status.frame_rate_hz = static_cast<double>(frames_in_second);
-      frames_in_second = 0;
+      status.frame_rate_hz = static_cast<double>(frame_sets - frame_sets_at_last_status);
+      frame_sets_at_last_status = frame_sets;
+      status.frame_sets = frame_sets;
+      status.frames_not_converged = stats.not_converged.load();
       next_status += std::chrono::seconds(1);
-      post_status(ready ? output::DaemonState::kRunning : output::DaemonState::kStarting,
-                  ready ? "running" : "starting");
+      output::DaemonState state =
+          ready ? output::DaemonState::kRunning : output::DaemonState::kStarting;
+      std::string message = ready ? "running" : "starting";
+      if (runner) {
+        const std::vector<service::CameraCounters> counters = runner->Counters();
+        int lost = 0;
+        for (size_t j = 0; j < counters.size(); ++j) {
+          status.cameras[j].ok = counters[j].ok;
+          status.cameras[j].frames = counters[j].frames;
+          status.cameras[j].frames_lost = counters[j].dropped + counters[j].errors;
+          if (!counters[j].ok) {
+            ++lost;
+            message += (lost == 1 ? "; camera lost: " : ", ") + status.cameras[j].camera_id;
+          }
+        }
+        if (ready && lost > 0) state = output::DaemonState::kDegraded;
+      } else {
+        for (output::CameraStatusOutput& c : status.cameras) c.frames = frame_sets;
+      }
+      if (ready && now - last_frame_time > std::chrono::seconds(1)) {
+        state = output::DaemonState::kStalled;
+      }
+      post_status(state, message);
       char text[160];
       std::snprintf(text, sizeof text, "%.1f frame sets/s, %d targets measured, sigma0 %.3f",
-                    status.frame_rate_hz, last_measured, last_sigma0);
+                    status.frame_rate_hz, stats.measured.load(), stats.sigma0.load());
       notifier.SetStatus(text);
     }
     if (watchdog_us > 0 && now >= next_watchdog) {
@@ -220,6 +287,7 @@ int Run(const Args& args) {
     Clock::time_point wake = next_status;
     if (more_frames && next_frame < wake) wake = next_frame;
     if (watchdog_us > 0 && next_watchdog < wake) wake = next_watchdog;
+    if (runner) wake = std::min(wake, now + std::chrono::milliseconds(20));
     const auto wait = std::max(Clock::duration::zero(), wake - Clock::now());
     const auto wait_ns = std::chrono::duration_cast<std::chrono::nanoseconds>(wait).count();
     timespec timeout{static_cast<time_t>(wait_ns / 1000000000),
@@ -230,12 +298,16 @@ int Run(const Args& args) {
     } else if (sig == SIGHUP) {
       notifier.Reloading();
       Result<config::CellConfig> reloaded = config::LoadCellConfig(args.config_path);
+      Status applied = Status::Ok();
       if (!reloaded.ok()) {
+        applied = Status(reloaded.error());
+      } else {
+        applied =
+            bridge ? bridge->SetSolver(reloaded->solver) : runner->SetSolver(reloaded->solver);
+      }
+      if (!applied.ok()) {
         spdlog::error("sepadjd: reload rejected, keeping the running configuration:\n{}",
-                      reloaded.error().message);
-      } else if (Status s = pipeline.SetSolver(reloaded->solver); !s.ok()) {
-        spdlog::error("sepadjd: reload rejected, keeping the running configuration: {}",
-                      s.message());
+                      applied.message());
       } else {
         cell.solver = reloaded->solver;
         cell.logging = reloaded->logging;
@@ -244,11 +316,17 @@ int Run(const Args& args) {
       }
       notifier.Ready();
     }
-    if (!more_frames && args.frames > 0 && !stopping) {
+    if (bridge && !more_frames && !stopping) {
       // All requested frame sets are solved: stop as on SIGTERM.
       stopping = true;
     }
+    if (runner && runner->finished() && !stopping) {
+      spdlog::info("sepadjd: every frame source has ended");
+      stopping = true;
+    }
   }
+  if (runner) runner->Stop();
+  status.frame_sets = stats.frame_sets.load();
   notifier.Stopping();
   spdlog::info("sepadjd: stopping after {} frame sets", status.frame_sets);
   post_status(output::DaemonState::kStopping, "stopping");

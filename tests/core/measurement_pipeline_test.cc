@@ -8,109 +8,19 @@
 
 #include <gtest/gtest.h>
 
-#include <Eigen/Geometry>
 #include <cmath>
 #include <vector>
 
-#include "core/sim/target_renderer.h"
 #include "tests/support/allocation_counter.h"
+#include "tests/support/rendered_cell.h"
 
 namespace sepadj {
 namespace {
 
-Rigid3 LookAt(const Eigen::Vector3d& center, const Eigen::Vector3d& target) {
-  const Eigen::Vector3d z = (target - center).normalized();
-  Eigen::Vector3d x = Eigen::Vector3d::UnitZ().cross(z);
-  if (x.norm() < 1e-6) x = Eigen::Vector3d::UnitX();
-  x.normalize();
-  const Eigen::Vector3d y = z.cross(x);
-  Eigen::Matrix3d r;  // rows: camera axes in world
-  r.row(0) = x;
-  r.row(1) = y;
-  r.row(2) = z;
-  Rigid3 t;
-  t.rotation = r;
-  t.translation = -r * center;
-  return t;
-}
-
-struct Cell {
-  std::vector<Camera> cameras;        // true poses
-  std::vector<CellTarget> targets;    // control exact; part targets at t = 0
-  std::vector<Eigen::Vector3d> part;  // part targets in the part's frame
-};
-
-Cell MakeCell() {
-  Cell cell;
-  const Eigen::Vector3d centers[] = {
-      {-900, -300, 1400}, {900, -300, 1400}, {300, 900, 1400}, {-300, -900, 1300}};
-  for (int j = 0; j < 4; ++j) {
-    Camera c;
-    c.id = "cam" + std::to_string(j);
-    c.width = 640;
-    c.height = 480;
-    c.intrinsics.model = CameraModel::kOpenCv;
-    c.intrinsics[opencv_index::kFx] = 900;
-    c.intrinsics[opencv_index::kFy] = 900;
-    c.intrinsics[opencv_index::kCx] = 319.5;
-    c.intrinsics[opencv_index::kCy] = 239.5;
-    c.intrinsics[opencv_index::kK1] = -0.05;
-    c.cam_from_world = LookAt(centers[j], Eigen::Vector3d(0, 0, 60));
-    cell.cameras.push_back(c);
-  }
-  const Eigen::Vector3d control[] = {{-300, -250, 0}, {300, -250, 0}, {300, 250, 0},
-                                     {-300, 250, 0},  {0, -250, 80},  {0, 250, 80}};
-  for (int k = 0; k < 6; ++k)
-    cell.targets.push_back({1001 + k, control[k], true, Eigen::Vector3d::Zero()});
-  for (int a = 0; a < 4; ++a) {
-    for (int b = 0; b < 3; ++b) {
-      const Eigen::Vector3d p(-120 + 80 * a, -70 + 70 * b, 60 + 15 * ((a + b) % 3));
-      cell.part.push_back(p);
-      cell.targets.push_back(
-          {static_cast<int64_t>(1 + cell.part.size()), p, false, Eigen::Vector3d::Zero()});
-    }
-  }
-  return cell;
-}
-
-// The part at frame k: shifted 0.4 mm along x and turned 0.05 deg per frame.
-Eigen::Vector3d PartPoint(const Eigen::Vector3d& p, int k) {
-  const Eigen::AngleAxisd turn(0.05 * k * M_PI / 180.0, Eigen::Vector3d::UnitZ());
-  return turn * p + Eigen::Vector3d(0.4 * k, 0, 0);
-}
-
-struct FrameSetImages {
-  std::vector<RenderedFrame> frames;
-  std::vector<Eigen::Vector3d> truth;  // per target, in the cell's order
-};
-
-FrameSetImages Render(const Cell& cell, int k, uint64_t seed) {
-  FrameSetImages out;
-  RenderScene scene;
-  for (size_t t = 0; t < cell.targets.size(); ++t) {
-    const bool part = !cell.targets[t].control;
-    const Eigen::Vector3d xyz = part ? PartPoint(cell.part[t - 6], k) : cell.targets[t].xyz;
-    out.truth.push_back(xyz);
-    SceneTarget st;
-    st.id = cell.targets[t].id;
-    st.disc.center_in_world = xyz;
-    st.disc.normal_in_world = Eigen::Vector3d(0, 0, 1);
-    st.disc.diameter = 10;
-    st.signal_e = 2600;
-    scene.targets.push_back(st);
-  }
-  RenderOptions ro;
-  ro.psf_sigma_px = 0.8;
-  ro.background_e = 200;
-  for (size_t j = 0; j < cell.cameras.size(); ++j) {
-    const Camera& c = cell.cameras[j];
-    ro.seed = seed * 31 + j;
-    auto r = sepadj::Render({c.intrinsics, c.cam_from_world, c.width, c.height}, scene, ro);
-    EXPECT_TRUE(r.ok()) << (r.ok() ? "" : r.error().message);
-    out.frames.push_back(std::move(r->frame));
-  }
-  return out;
-}
+using testing::Cell;
+using testing::FrameSetImages;
+using testing::MakeCell;
+using testing::RenderCell;
 
 PipelineOptions Options() {
   PipelineOptions o;
@@ -146,7 +56,7 @@ TEST(MeasurementPipeline, MovingPartIsMeasuredWithinItsReportedPrecision) {
   double worst_mm = 0;
   int rays = 0;
   for (int k = 0; k < 6; ++k) {
-    const FrameSetImages f = Render(cell, k, 100 + k);
+    const FrameSetImages f = RenderCell(cell, k, 100 + k);
     const std::vector<CameraImage> images = Images(f);
     const output::FrameOutput& out = pipeline->Process(images, k, 1000 * k);
     EXPECT_EQ(out.flags & (output::kFrameCameraMissing | output::kFrameDegenerate), 0u) << k;
@@ -197,9 +107,9 @@ TEST(MeasurementPipeline, MovingPartIsMeasuredWithinItsReportedPrecision) {
 TEST(MeasurementPipeline, MissingCameraAndSingleRayTargetsAreFlagged) {
   const Cell cell = MakeCell();
   auto pipeline = MakePipeline(cell, Options());
-  const FrameSetImages f0 = Render(cell, 0, 1);
+  const FrameSetImages f0 = RenderCell(cell, 0, 1);
   pipeline->Process(Images(f0), 0, 0);
-  const FrameSetImages f1 = Render(cell, 1, 2);
+  const FrameSetImages f1 = RenderCell(cell, 1, 2);
   std::vector<CameraImage> images = Images(f1);
   images[3].present = false;
   const output::FrameOutput& out = pipeline->Process(images, 1, 0);
@@ -212,7 +122,7 @@ TEST(MeasurementPipeline, MissingCameraAndSingleRayTargetsAreFlagged) {
     EXPECT_GE(t.rays, 2) << t.id;
   }
   // Only one camera: nothing is measured, nothing pretends to be.
-  images = Images(Render(cell, 2, 3));
+  images = Images(RenderCell(cell, 2, 3));
   for (int j = 1; j < 4; ++j) images[j].present = false;
   const output::FrameOutput& lone = pipeline->Process(images, 2, 0);
   EXPECT_TRUE(lone.flags & output::kFrameDegenerate);
@@ -223,7 +133,7 @@ TEST(MeasurementPipeline, MissingCameraAndSingleRayTargetsAreFlagged) {
     EXPECT_TRUE(t.covariance.isZero());
   }
   // And the next full set is measured again from the held state.
-  const FrameSetImages f3 = Render(cell, 3, 4);
+  const FrameSetImages f3 = RenderCell(cell, 3, 4);
   const output::FrameOutput& back = pipeline->Process(Images(f3), 3, 0);
   EXPECT_EQ(back.flags & (output::kFrameCameraMissing | output::kFrameDegenerate), 0u);
   for (size_t t = 6; t < back.targets.size(); ++t) {
@@ -236,7 +146,7 @@ TEST(MeasurementPipeline, SteadyStateAllocatesNothing) {
   const Cell cell = MakeCell();
   auto pipeline = MakePipeline(cell, Options());
   std::vector<FrameSetImages> sets;
-  for (int k = 0; k < 4; ++k) sets.push_back(Render(cell, k, 50 + k));
+  for (int k = 0; k < 4; ++k) sets.push_back(RenderCell(cell, k, 50 + k));
   std::vector<std::vector<CameraImage>> images;
   for (const FrameSetImages& s : sets) images.push_back(Images(s));
   pipeline->Process(images[0], 0, 0);  // warm-up

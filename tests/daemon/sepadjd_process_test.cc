@@ -3,7 +3,9 @@
 // WATCHDOG, RELOADING with a changed and with an invalid configuration,
 // STOPPING and exit 0 on SIGTERM), with the network-file bridge as the
 // frame source, DDS over the loopback profile and a results file; what
-// `sepadj listen` receives equals the results file.
+// `sepadj listen` receives equals the results file. And the camera
+// pipeline on a rendered recording: measured against the truth, the
+// watchdog silent while the frames stop, exit 0 when the recording ends.
 #include <gtest/gtest.h>
 #include <poll.h>
 #include <sys/socket.h>
@@ -14,9 +16,11 @@
 #include <fstream>
 #include <map>
 #include <nlohmann/json.hpp>
+#include <optional>
 #include <sstream>
 
 #include "tests/support/process.h"
+#include "tests/support/rendered_recording.h"
 
 namespace sepadj {
 namespace {
@@ -107,14 +111,6 @@ TEST_F(SepadjdTest, SystemdUnitVerifiesAndIsHardened) {
   EXPECT_LE(exposure, 2.0) << report;
 }
 
-TEST_F(SepadjdTest, WithoutFrameSourceSaysSoAndFails) {
-  ChildProcess run({SEPADJD, "--config", std::string(SEPADJ_SOURCE_DIR) + "/config/demo.yaml"},
-                   /*capture_stderr=*/true);
-  const std::string out = run.ReadAll();
-  EXPECT_EQ(run.Wait(), 1);
-  EXPECT_NE(out.find("no frame source: the camera pipeline"), std::string::npos) << out;
-}
-
 // The service manager's side of sd_notify: a datagram socket.
 class NotifySocket {
  public:
@@ -146,18 +142,33 @@ class NotifySocket {
       const ssize_t n = ::recv(fd_, buffer, sizeof buffer, 0);
       if (n <= 0) continue;
       messages_.emplace_back(buffer, static_cast<size_t>(n));
+      times_.push_back(std::chrono::steady_clock::now());
       seen_ = messages_.size();
       if (messages_.back().find(text) != std::string::npos) return true;
     }
     return false;
   }
   const std::vector<std::string>& messages() const { return messages_; }
+  // The longest time between two consecutive messages containing `text`
+  // (seconds), among those received so far.
+  double LongestGap(const std::string& text) const {
+    double longest = 0;
+    std::optional<std::chrono::steady_clock::time_point> last;
+    for (size_t i = 0; i < messages_.size(); ++i) {
+      if (messages_[i].find(text) == std::string::npos) continue;
+      if (last)
+        longest = std::max(longest, std::chrono::duration<double>(times_[i] - *last).count());
+      last = times_[i];
+    }
+    return longest;
+  }
 
  private:
   fs::path path_;
   int fd_ = -1;
   bool bound_ = false;
   std::vector<std::string> messages_;
+  std::vector<std::chrono::steady_clock::time_point> times_;
   size_t seen_ = 0;
 };
 
@@ -252,6 +263,52 @@ TEST_F(SepadjdTest, ServiceProtocolAndOutputsOverLoopbackDds) {
     ASSERT_EQ(by_sequence.count(seq), 1u) << seq;
     EXPECT_EQ(j, by_sequence[seq]) << "sequence " << seq;
     EXPECT_EQ(j.at("system_id"), "demo-cell");
+  }
+}
+
+TEST_F(SepadjdTest, MeasuresARecordingWatchdogOnlyWhileFramesFlow) {
+  // 40 frame sets at the recorded 30 Hz, with a 3 s pause after the 20th:
+  // the pipeline stalls there, so WATCHDOG=1 must stop (systemd would
+  // restart a pipeline that stalls for good) and resume with the frames.
+  const testing::Cell cell = testing::MakeCell();
+  const testing::CellRecording rec =
+      testing::WriteCellRecording(cell, 40, (dir_ / "rec").string(), 19, 3.0);
+  const fs::path config = dir_ / "cell.yaml", results = dir_ / "r.jsonl";
+  std::ofstream(config) << testing::CellYaml(
+      cell, rec.directory, "recorded", 0.01, nullptr,
+      "solver: {method: accelerated, max_iterations: 50, time_budget_us: 0, tolerance: 1.0e-9}\n"
+      "outputs:\n  dds: {enabled: false}\n  results_file: " +
+          results.string() + "\n");
+  NotifySocket notify(dir_ / "notify");
+  ASSERT_TRUE(notify.bound());
+  ::setenv("NOTIFY_SOCKET", (dir_ / "notify").c_str(), 1);
+  ::setenv("WATCHDOG_USEC", "400000", 1);
+  ChildProcess daemon({SEPADJD, "--config", config.string()}, /*capture_stderr=*/true);
+  ::unsetenv("NOTIFY_SOCKET");
+  ::unsetenv("WATCHDOG_USEC");
+  ASSERT_GT(daemon.pid(), 0);
+  EXPECT_TRUE(notify.WaitFor("READY=1"));
+  EXPECT_TRUE(notify.WaitFor("WATCHDOG=1"));
+  EXPECT_TRUE(notify.WaitFor("STOPPING=1"));  // the recording has ended
+  const std::string log = daemon.ReadAll();
+  EXPECT_EQ(daemon.Wait(), 0) << log;
+  EXPECT_NE(log.find("every frame source has ended"), std::string::npos) << log;
+  // Every 200 ms while frames flow; through the 3 s pause, silence.
+  EXPECT_GT(notify.LongestGap("WATCHDOG=1"), 2.0);
+
+  std::vector<std::string> lines = SplitLines(ReadFile(results));
+  ASSERT_EQ(lines.size(), 40u);
+  for (size_t k = 0; k < lines.size(); ++k) {
+    const nlohmann::json j = nlohmann::json::parse(lines[k]);
+    EXPECT_EQ(j.at("sequence").get<uint64_t>(), k);
+    EXPECT_EQ(j.at("flags").get<uint32_t>(), 0u) << k;
+    const nlohmann::json& targets = j.at("targets");
+    ASSERT_EQ(targets.size(), 6u);
+    for (size_t t = 0; t < targets.size(); ++t) {
+      const auto xyz = targets[t].at("xyz").get<std::vector<double>>();
+      const Eigen::Vector3d e = Eigen::Vector3d(xyz[0], xyz[1], xyz[2]) - rec.truth[k][t];
+      EXPECT_LT(e.norm(), 0.05) << "frame " << k << " target " << t;
+    }
   }
 }
 

@@ -1,0 +1,476 @@
+#include "daemon/service/cell_runner.h"
+
+#include <spdlog/spdlog.h>
+
+#include <chrono>
+#include <cmath>
+
+#include "daemon/service/network_frame_pipeline.h"
+#include "drivers/aravis/aravis_source.h"
+#include "drivers/host_clock.h"
+#include "drivers/libcamera/libcamera_source.h"
+#include "drivers/player/player_source.h"
+
+namespace sepadj::service {
+namespace {
+
+using Clock = std::chrono::steady_clock;
+constexpr double kPi = 3.14159265358979323846;
+
+int64_t SteadyNs() { return drivers::HostNowNs(); }
+
+int64_t RealtimeNs() {
+  return std::chrono::duration_cast<std::chrono::nanoseconds>(
+             std::chrono::system_clock::now().time_since_epoch())
+      .count();
+}
+
+// Frames in flight between a camera thread and the pipeline thread.
+constexpr int kRingFrames = 4;
+
+struct SourceSpec {
+  std::unique_ptr<drivers::FrameSource> source;
+  std::optional<drivers::CameraSettings> settings;  // Configure() with these
+  bool recorded_time = false;                       // timestamps from a recording
+};
+
+Result<drivers::CameraSettings> AravisSettings(const config::DriverSettings& s) {
+  drivers::CameraSettings c;
+  if (s.pixel_format == "Mono8") c.pixel_format = drivers::CameraSettings::Format::kMono8;
+  if (s.pixel_format == "Mono12") c.pixel_format = drivers::CameraSettings::Format::kMono12;
+  if (s.pixel_format == "Mono16") c.pixel_format = drivers::CameraSettings::Format::kMono16;
+  if (s.exposure_us > 0) c.exposure_us = s.exposure_us;
+  if (s.gain_db > 0) c.gain_db = s.gain_db;
+  if (s.frame_rate_hz > 0) c.frame_rate_hz = s.frame_rate_hz;
+  if (s.trigger == "software") {
+    c.trigger = drivers::TriggerMode::kSoftware;
+  } else if (s.trigger.rfind("line", 0) == 0) {
+    c.trigger = drivers::TriggerMode::kHardware;
+    c.trigger_line = "Line" + s.trigger.substr(4);
+  }
+  if (s.packet_size > 0) c.packet_size_bytes = s.packet_size;
+  if (s.packet_delay_ns > 0) c.packet_delay_ns = s.packet_delay_ns;
+  return c;
+}
+
+Result<SourceSpec> MakeSource(const config::CameraConfig& camera, const RunnerOptions& options) {
+  SourceSpec spec;
+  const config::DriverSettings& s = camera.settings;
+  if (!options.replay_recording.empty() || camera.driver == config::Driver::kPlayer) {
+    drivers::PlayerOptions p;
+    const bool replay = !options.replay_recording.empty();
+    p.directory = replay ? options.replay_recording : s.recording;
+    p.camera = replay || s.recording_camera.empty() ? camera.id : s.recording_camera;
+    p.pace = options.max_pace || (!replay && s.pace == "max")
+                 ? drivers::PlayerOptions::Pace::kFast
+                 : drivers::PlayerOptions::Pace::kRecorded;
+    p.loop = !replay && s.loop;
+    if (Status st = p.Validate(); !st.ok()) return Error{st.message()};
+    spec.source = std::make_unique<drivers::PlayerSource>(p);
+    spec.recorded_time = true;
+    return spec;
+  }
+  switch (camera.driver) {
+    case config::Driver::kAravis: {
+      const std::string& address =
+          !s.address.empty() ? s.address : (!s.serial.empty() ? s.serial : s.user_id);
+      Result<std::unique_ptr<drivers::FrameSource>> src = drivers::CreateAravisSource(address);
+      if (!src.ok()) return src.error();
+      spec.source = std::move(src.value());
+      Result<drivers::CameraSettings> settings = AravisSettings(s);
+      if (!settings.ok()) return settings.error();
+      spec.settings = *settings;
+      return spec;
+    }
+    case config::Driver::kLibcamera: {
+      Result<std::unique_ptr<drivers::FrameSource>> src =
+          drivers::CreateLibcameraSource(!s.camera_id.empty() ? s.camera_id : s.model);
+      if (!src.ok()) return src.error();
+      spec.source = std::move(src.value());
+      drivers::CameraSettings c;
+      if (s.exposure_us > 0) c.exposure_us = s.exposure_us;
+      if (s.gain_db > 0) c.gain_db = s.gain_db;
+      if (s.frame_rate_hz > 0) c.frame_rate_hz = s.frame_rate_hz;
+      spec.settings = c;
+      return spec;
+    }
+    case config::Driver::kSynthetic:
+      return Error{"the synthetic driver is not in this build yet"};
+    case config::Driver::kPlayer:
+      break;
+  }
+  return Error{"unknown driver"};
+}
+
+ImageView ViewOf(const drivers::Frame& f) {
+  ImageView v;
+  v.data = f.row(0);
+  v.width = f.width;
+  v.height = f.height;
+  v.stride_bytes = f.stride_bytes;
+  v.format =
+      f.pixel_format == drivers::PixelFormat::kMono8 ? PixelFormat::kMono8 : PixelFormat::kMono16;
+  v.bit_depth = f.pixel_format == drivers::PixelFormat::kMono8 ? 8 : f.significant_bits;
+  return v;
+}
+
+}  // namespace
+
+Result<PipelineOptions> PipelineOptionsFromCell(const config::CellConfig& cell) {
+  PipelineOptions o;
+  Result<AdjustmentOptions> adjustment = SolverOptions(cell.solver);
+  if (!adjustment.ok()) return adjustment.error();
+  o.adjustment = *adjustment;
+  switch (cell.solver.datum) {
+    case config::Datum::kControl:
+      o.datum = PipelineDatum::kControl;
+      break;
+    case config::Datum::kFixedCameras:
+      o.datum = PipelineDatum::kFixedCameras;
+      break;
+    case config::Datum::kFree:
+      return Error{
+          "solver.datum 'free' is not available for live measurement: each frame set's "
+          "coordinates would float; use control or fixed_cameras"};
+  }
+  // detection: threshold is the least peak above the local background a
+  // target must reach (the segmentation itself thresholds at 6 noise
+  // sigmas: raising that to the contrast cuts blobs down to their cores,
+  // whose shape measures are noisy and whose symmetry test then rejects
+  // sound targets); diameters bound the blob area; min_circularity is the
+  // fill of the blob's moment ellipse.
+  const config::DetectionConfig& d = cell.detection;
+  o.detector.min_contrast_dn = d.threshold;
+  o.detector.min_area_px =
+      std::max(1, static_cast<int>(std::floor(kPi / 4 * d.min_diameter_px * d.min_diameter_px)));
+  o.detector.max_area_px =
+      static_cast<int>(std::ceil(kPi / 4 * d.max_diameter_px * d.max_diameter_px));
+  o.detector.min_fill = d.min_circularity;
+  o.detector.max_detections = d.max_targets_per_camera;
+  if (Status s = o.Validate(); !s.ok()) return Error{s.message()};
+  return o;
+}
+
+std::vector<CellTarget> TargetsFromCell(const config::CellConfig& cell) {
+  std::vector<CellTarget> targets;
+  for (const config::ControlTarget& c : cell.control) {
+    targets.push_back({c.id, c.xyz, true, c.sigma});
+  }
+  return targets;
+}
+
+struct CellRunner::Camera {
+  std::string id;
+  SourceSpec spec;
+  SpscRing<drivers::Frame> to_pipeline{kRingFrames};
+  std::unique_ptr<SpscRing<drivers::Frame>> returned;
+  std::thread thread;
+  // Pipeline thread: the frames it holds, by slot.
+  std::vector<drivers::Frame> held;
+  std::vector<int64_t> arrival_ns;
+  std::vector<int> free_slots;
+  // Counters (any thread).
+  std::atomic<bool> ok{false}, ended{false};
+  std::atomic<uint64_t> frames{0}, dropped{0}, errors{0};
+  std::atomic<int64_t> last_frame_ns{0};
+  int64_t last_error_log_ns = 0;
+};
+
+Result<std::unique_ptr<CellRunner>> CellRunner::Create(const config::CellConfig& cell,
+                                                       const RunnerOptions& options) {
+  Result<PipelineOptions> pipeline_options = PipelineOptionsFromCell(cell);
+  if (!pipeline_options.ok()) return pipeline_options.error();
+  pipeline_options->threads = options.threads;
+  std::unique_ptr<CellRunner> r(new CellRunner());
+  r->options_ = options;
+  std::vector<sepadj::Camera> cameras;
+  for (const config::CameraConfig& c : cell.cameras) {
+    cameras.push_back(c.camera);
+    r->camera_ids_.push_back(c.id);
+  }
+  const std::vector<CellTarget> targets = TargetsFromCell(cell);
+  r->targets_ = targets.size();
+  Result<std::unique_ptr<MeasurementPipeline>> pipeline =
+      MeasurementPipeline::Create(cameras, targets, *pipeline_options);
+  if (!pipeline.ok()) return Error{cell.source + ": " + pipeline.error().message};
+  r->pipeline_ = std::move(pipeline.value());
+
+  SyncOptions sync;
+  sync.mode = cell.sync.mode == "timestamp" ? SyncMode::kTimestamp : SyncMode::kSequence;
+  sync.tolerance_ns = static_cast<int64_t>(cell.sync.tolerance_us * 1e3);
+  sync.max_wait_ns = static_cast<int64_t>(cell.sync.max_wait_ms * 1e6);
+  sync.partial = cell.sync.incomplete == "partial";
+  sync.min_cameras = std::min<int>(cell.sync.min_cameras, static_cast<int>(cell.cameras.size()));
+  Result<FrameSetSync> s = FrameSetSync::Create(sync, static_cast<int>(cell.cameras.size()));
+  if (!s.ok()) return Error{cell.source + ": " + s.error().message};
+  r->sync_.emplace(std::move(s.value()));
+  r->set_ = r->sync_->MakeFrameSet();
+  r->images_.resize(cell.cameras.size());
+  r->slots_per_camera_ = kRingFrames + sync.max_pending + 2;
+
+  for (const config::CameraConfig& c : cell.cameras) {
+    Result<SourceSpec> spec = MakeSource(c, options);
+    if (!spec.ok()) return Error{"camera " + c.id + ": " + spec.error().message};
+    auto cam = std::make_unique<Camera>();
+    cam->id = c.id;
+    cam->spec = std::move(spec.value());
+    cam->returned = std::make_unique<SpscRing<drivers::Frame>>(r->slots_per_camera_);
+    cam->held.resize(r->slots_per_camera_);
+    cam->arrival_ns.assign(r->slots_per_camera_, 0);
+    for (int k = r->slots_per_camera_ - 1; k >= 0; --k) cam->free_slots.push_back(k);
+    r->cameras_.push_back(std::move(cam));
+  }
+  return r;
+}
+
+CellRunner::~CellRunner() { Stop(); }
+
+Status CellRunner::Start(FrameCallback on_frame) {
+  on_frame_ = std::move(on_frame);
+  for (size_t j = 0; j < cameras_.size(); ++j) {
+    Camera& cam = *cameras_[j];
+    drivers::FrameSource& src = *cam.spec.source;
+    if (Status s = src.Open(); !s.ok()) return Error{"camera " + cam.id + ": " + s.message()};
+    if (cam.spec.settings) {
+      Result<drivers::ConfigReport> report = src.Configure(*cam.spec.settings);
+      if (!report.ok()) return Error{"camera " + cam.id + ": " + report.error().message};
+      for (const std::string& line : report->adjusted) {
+        spdlog::warn("camera {}: {}", cam.id, line);
+      }
+    }
+    const drivers::StreamDescription& d = src.description();
+    const sepadj::Camera& model = pipeline_->network().cameras[j];
+    if (d.width != model.width || d.height != model.height) {
+      return Error{"camera " + cam.id + ": the source delivers " + std::to_string(d.width) + "x" +
+                   std::to_string(d.height) + " frames, the calibration is for " +
+                   std::to_string(model.width) + "x" + std::to_string(model.height)};
+    }
+  }
+  for (auto& cam : cameras_) {
+    if (Status s = cam->spec.source->Start(); !s.ok()) {
+      return Error{"camera " + cam->id + ": " + s.message()};
+    }
+    cam->last_frame_ns.store(SteadyNs());
+  }
+  started_ = true;
+  for (size_t j = 0; j < cameras_.size(); ++j) {
+    cameras_[j]->thread = std::thread([this, j] { CameraLoop(static_cast<int>(j)); });
+  }
+  pipeline_thread_ = std::thread([this] { PipelineLoop(); });
+  return Status::Ok();
+}
+
+void CellRunner::Stop() {
+  stop_pipeline_.store(true);
+  if (pipeline_thread_.joinable()) pipeline_thread_.join();
+  stop_cameras_.store(true);
+  for (auto& cam : cameras_) {
+    if (cam->thread.joinable()) cam->thread.join();
+  }
+  if (!started_) {
+    for (auto& cam : cameras_) cam->spec.source->Close();
+    return;
+  }
+  for (auto& cam : cameras_) cam->spec.source->Close();
+  started_ = false;
+}
+
+std::vector<CameraCounters> CellRunner::Counters() const {
+  std::vector<CameraCounters> out;
+  for (const auto& cam : cameras_) {
+    CameraCounters c;
+    c.ok = cam->ok.load();
+    c.ended = cam->ended.load();
+    c.frames = cam->frames.load();
+    c.dropped = cam->dropped.load();
+    c.errors = cam->errors.load();
+    out.push_back(c);
+  }
+  return out;
+}
+
+SyncStats CellRunner::sync_stats() const {
+  std::lock_guard<std::mutex> lock(mailbox_mutex_);
+  return sync_stats_;
+}
+
+Status CellRunner::SetSolver(const config::SolverConfig& solver) {
+  Result<AdjustmentOptions> options = SolverOptions(solver);
+  if (!options.ok()) return Status(options.error());
+  if (Status s = options->Validate(); !s.ok()) return s;
+  std::lock_guard<std::mutex> lock(mailbox_mutex_);
+  pending_solver_ = *options;
+  return Status::Ok();
+}
+
+void CellRunner::CameraLoop(int j) noexcept {
+  Camera& cam = *cameras_[j];
+  drivers::FrameSource& src = *cam.spec.source;
+  const int64_t timeout_ns = static_cast<int64_t>(options_.camera_timeout_s * 1e9);
+  drivers::Frame back;
+  auto release_returned = [&] {
+    while (cam.returned->Pop(&back)) back.Release();
+  };
+  while (!stop_cameras_.load(std::memory_order_relaxed)) {
+    release_returned();
+    if (cam.ended.load(std::memory_order_relaxed)) {
+      std::this_thread::sleep_for(std::chrono::milliseconds(1));
+      continue;
+    }
+    drivers::FrameResult r = src.Next(drivers::DeadlineIn(std::chrono::milliseconds(50)));
+    const int64_t now = SteadyNs();
+    if (r.ok()) {
+      drivers::Frame frame = r.take();
+      cam.frames.fetch_add(1, std::memory_order_relaxed);
+      cam.last_frame_ns.store(now, std::memory_order_relaxed);
+      cam.ok.store(true, std::memory_order_relaxed);
+      while (!cam.to_pipeline.Push(std::move(frame))) {
+        if (!options_.lossless || stop_cameras_.load(std::memory_order_relaxed)) {
+          cam.dropped.fetch_add(1, std::memory_order_relaxed);
+          break;  // `frame` is released here
+        }
+        release_returned();
+        std::this_thread::sleep_for(std::chrono::microseconds(100));
+      }
+      continue;
+    }
+    switch (r.kind()) {
+      case drivers::SourceErrorKind::kTimeout:
+        if (now - cam.last_frame_ns.load(std::memory_order_relaxed) > timeout_ns) {
+          cam.ok.store(false, std::memory_order_relaxed);
+        }
+        break;
+      case drivers::SourceErrorKind::kEndOfStream:
+        cam.ok.store(false, std::memory_order_relaxed);
+        cam.ended.store(true);
+        break;
+      default:
+        cam.errors.fetch_add(1, std::memory_order_relaxed);
+        if (r.kind() == drivers::SourceErrorKind::kDeviceLost) {
+          cam.ok.store(false, std::memory_order_relaxed);
+        }
+        if (now - cam.last_error_log_ns > 1'000'000'000) {  // rate-limited
+          cam.last_error_log_ns = now;
+          spdlog::warn("camera {}: {}: {}", cam.id, drivers::SourceErrorKindName(r.kind()),
+                       r.message());
+        }
+        if (r.kind() != drivers::SourceErrorKind::kCorruptFrame &&
+            r.kind() != drivers::SourceErrorKind::kDeviceLost) {
+          std::this_thread::sleep_for(std::chrono::milliseconds(50));
+        }
+        break;
+    }
+  }
+  release_returned();
+}
+
+void CellRunner::ReturnFrame(int handle) noexcept {
+  const int j = handle / slots_per_camera_, slot = handle % slots_per_camera_;
+  Camera& cam = *cameras_[j];
+  // The return ring holds every slot: this cannot fail.
+  cam.returned->Push(std::move(cam.held[slot]));
+  cam.free_slots.push_back(slot);
+}
+
+void CellRunner::ProcessSet(const FrameSet& set, int64_t now_ns) noexcept {
+  int64_t first_arrival = now_ns;
+  bool recorded_time = false;
+  for (size_t j = 0; j < cameras_.size(); ++j) {
+    const int h = set.handle[j];
+    CameraImage& image = images_[j];
+    image = CameraImage{};
+    if (h < 0) continue;
+    Camera& cam = *cameras_[j];
+    const int slot = h % slots_per_camera_;
+    const drivers::Frame& f = cam.held[slot];
+    first_arrival = std::min(first_arrival, cam.arrival_ns[slot]);
+    recorded_time = recorded_time || cam.spec.recorded_time;
+    if (f.flags & drivers::kFrameIncomplete) continue;  // content unreliable: absent
+    image.present = true;
+    image.view = ViewOf(f);
+    image.timestamp_ns = f.timestamp_ns;
+  }
+  // Capture time on CLOCK_REALTIME: live host timestamps are mapped;
+  // recorded ones belong to another run, so their arrival time stands in.
+  const int64_t realtime = RealtimeNs();
+  const int64_t steady = SteadyNs();
+  const int64_t capture =
+      recorded_time ? realtime - (steady - first_arrival) : realtime - (steady - set.timestamp_ns);
+  const float sync_us = static_cast<float>((now_ns - first_arrival) / 1e3);
+  const output::FrameOutput& out = pipeline_->Process(images_, set.sequence, capture, sync_us);
+  if (on_frame_) on_frame_(out);
+  frame_sets_.fetch_add(1, std::memory_order_relaxed);
+  last_frame_set_ns_.store(SteadyNs(), std::memory_order_relaxed);
+  for (size_t j = 0; j < cameras_.size(); ++j) {
+    if (set.handle[j] >= 0) ReturnFrame(set.handle[j]);
+  }
+}
+
+void CellRunner::PipelineLoop() noexcept {
+  FrameSetSync& sync = *sync_;
+  drivers::Frame frame;
+  auto return_discarded = [&] {
+    for (int h : sync.discarded()) ReturnFrame(h);
+    sync.ClearDiscarded();
+  };
+  while (!stop_pipeline_.load(std::memory_order_relaxed)) {
+    if (std::unique_lock<std::mutex> lock(mailbox_mutex_, std::try_to_lock); lock.owns_lock()) {
+      if (pending_solver_) {
+        if (Status s = pipeline_->SetAdjustmentOptions(*pending_solver_); !s.ok()) {
+          spdlog::error("solver settings refused: {}", s.message());
+        }
+        pending_solver_.reset();
+      }
+      sync_stats_ = sync.stats();
+    }
+    // Read the end flags before draining: a camera sets its flag after its
+    // last frame is in the ring.
+    bool all_ended = true;
+    for (const auto& cam : cameras_) all_ended = all_ended && cam->ended.load();
+    bool got = false;
+    int64_t now = SteadyNs();
+    for (size_t j = 0; j < cameras_.size(); ++j) {
+      Camera& cam = *cameras_[j];
+      while (!cam.free_slots.empty() && cam.to_pipeline.Pop(&frame)) {
+        got = true;
+        const int slot = cam.free_slots.back();
+        cam.free_slots.pop_back();
+        const SyncFrame sf{static_cast<int>(j), frame.sequence, frame.timestamp_ns,
+                           static_cast<int>(j) * slots_per_camera_ + slot};
+        cam.held[slot] = std::move(frame);
+        cam.arrival_ns[slot] = now;
+        (void)sync.Add(sf, now);
+        return_discarded();
+      }
+    }
+    now = SteadyNs();
+    while (sync.Pop(now, &set_)) {
+      ProcessSet(set_, now);
+      return_discarded();
+      now = SteadyNs();
+    }
+    return_discarded();
+    if (all_ended) {
+      bool empty = true;
+      for (const auto& cam : cameras_) empty = empty && cam->to_pipeline.Empty();
+      if (empty) {
+        while (sync.Flush(&set_)) ProcessSet(set_, SteadyNs());
+        return_discarded();
+        std::lock_guard<std::mutex> lock(mailbox_mutex_);
+        sync_stats_ = sync.stats();
+        finished_.store(true);
+        break;
+      }
+    }
+    if (!got) std::this_thread::sleep_for(std::chrono::microseconds(200));
+  }
+  // Every frame still held goes back to its camera thread.
+  while (sync.Flush(&set_)) {
+    for (size_t j = 0; j < cameras_.size(); ++j) {
+      if (set_.handle[j] >= 0) ReturnFrame(set_.handle[j]);
+    }
+  }
+  return_discarded();
+}
+
+}  // namespace sepadj::service
