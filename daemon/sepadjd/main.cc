@@ -29,6 +29,7 @@
 // Exit codes: 0 success; 2 invalid configuration or arguments; 1 other
 // failures (DDS, results file, no frame source).
 #include <signal.h>
+#include <spdlog/sinks/stdout_color_sinks.h>
 #include <spdlog/spdlog.h>
 
 #include <CLI/CLI.hpp>
@@ -341,6 +342,8 @@ int Run(const Args& args) {
 }  // namespace sepadj
 
 int main(int argc, char** argv) {
+  // Logs go to stderr, which systemd gives to the journal.
+  spdlog::set_default_logger(spdlog::stderr_color_mt("sepadjd"));
   CLI::App app{"sepadjd: real-time 3D measurement service"};
   sepadj::Args args;
   app.add_option("--config", args.config_path, "cell file")->capture_default_str();

@@ -1,0 +1,101 @@
+// `sepadj replay` as a process on a rendered recording: every frame set
+// processed, the results file within 0.05 mm of the truth, the summary's
+// counts and latencies, and clear errors for a recording that does not fit
+// the cell.
+#include <gtest/gtest.h>
+
+#include <filesystem>
+#include <fstream>
+#include <nlohmann/json.hpp>
+#include <sstream>
+
+#include "tests/support/process.h"
+#include "tests/support/rendered_recording.h"
+
+namespace sepadj {
+namespace {
+
+namespace fs = std::filesystem;
+using testing::ChildProcess;
+using testing::SplitLines;
+
+class ReplayCliTest : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    dir_ = fs::temp_directory_path() /
+           ("sepadj-replay-" + std::to_string(::getpid()) + "-" +
+            ::testing::UnitTest::GetInstance()->current_test_info()->name());
+    fs::remove_all(dir_);
+    fs::create_directories(dir_);
+  }
+  void TearDown() override { fs::remove_all(dir_); }
+  fs::path dir_;
+};
+
+std::string ReadFile(const fs::path& p) {
+  std::ifstream in(p);
+  std::stringstream s;
+  s << in.rdbuf();
+  return s.str();
+}
+
+TEST_F(ReplayCliTest, ProcessesEveryFrameSetAndSummarises) {
+  const testing::Cell cell = testing::MakeCell();
+  const testing::CellRecording rec = testing::WriteCellRecording(cell, 10, (dir_ / "rec").string());
+  const fs::path config = dir_ / "cell.yaml", results = dir_ / "r.jsonl";
+  // The cell file names another recording for its players: replay
+  // overrides it with the one given.
+  std::ofstream(config) << testing::CellYaml(
+      cell, dir_.string(), "recorded", 0.01, nullptr,
+      "solver: {time_budget_us: 0, max_iterations: 50, tolerance: 1.0e-9}\n"
+      "outputs:\n  dds: {enabled: false}\n");
+  ChildProcess replay({SEPADJ_CLI, "replay", rec.directory, "--config", config.string(), "-o",
+                       results.string(), "--json"});
+  const std::string out = replay.ReadAll();
+  ASSERT_EQ(replay.Wait(), 0) << out;
+  const nlohmann::json summary = nlohmann::json::parse(out);
+  EXPECT_EQ(summary.at("frame_sets"), 10);
+  EXPECT_EQ(summary.at("complete"), 10);
+  EXPECT_EQ(summary.at("partial"), 0);
+  EXPECT_EQ(summary.at("not_converged"), 0);
+  for (const char* stage : {"centroid", "correspond", "adjust", "total"}) {
+    const nlohmann::json& q = summary.at("latency_us").at(stage);
+    EXPECT_GT(q.at("median").get<double>(), 0.0) << stage;
+    EXPECT_LE(q.at("median").get<double>(), q.at("p99").get<double>()) << stage;
+    EXPECT_LE(q.at("p99").get<double>(), q.at("max").get<double>()) << stage;
+  }
+  const std::vector<std::string> lines = SplitLines(ReadFile(results));
+  ASSERT_EQ(lines.size(), 10u);
+  for (size_t k = 0; k < lines.size(); ++k) {
+    const nlohmann::json j = nlohmann::json::parse(lines[k]);
+    EXPECT_EQ(j.at("sequence").get<uint64_t>(), k);
+    const nlohmann::json& targets = j.at("targets");
+    ASSERT_EQ(targets.size(), 6u);
+    for (size_t t = 0; t < targets.size(); ++t) {
+      const auto xyz = targets[t].at("xyz").get<std::vector<double>>();
+      EXPECT_LT((Eigen::Vector3d(xyz[0], xyz[1], xyz[2]) - rec.truth[k][t]).norm(), 0.05)
+          << "frame " << k << " target " << t;
+    }
+  }
+}
+
+TEST_F(ReplayCliTest, RecordingWithoutTheCellsCameraIsRefused) {
+  testing::Cell cell = testing::MakeCell();
+  const testing::CellRecording rec = testing::WriteCellRecording(cell, 1, (dir_ / "rec").string());
+  std::vector<Camera> renamed = cell.cameras;
+  renamed[2].id = "cam9";
+  const fs::path config = dir_ / "cell.yaml";
+  std::ofstream(config) << testing::CellYaml(cell, rec.directory, "max", 0, &renamed,
+                                             "outputs:\n  dds: {enabled: false}\n");
+  ChildProcess replay({SEPADJ_CLI, "replay", rec.directory, "--config", config.string()},
+                      /*capture_stderr=*/true);
+  const std::string out = replay.ReadAll();
+  EXPECT_EQ(replay.Wait(), 2);
+  EXPECT_NE(out.find("sepadj replay: " + rec.directory + " has no camera 'cam9' (camera of " +
+                     config.string() + ")"),
+            std::string::npos)
+      << out;
+}
+
+}  // namespace
+}  // namespace sepadj
