@@ -277,7 +277,10 @@ int Run(const Args& args) {
       char text[160];
       std::snprintf(text, sizeof text, "%.1f frame sets/s, %d targets measured, sigma0 %.3f",
                     status.frame_rate_hz, stats.measured.load(), stats.sigma0.load());
-      notifier.SetStatus(text);
+      // The lost cameras too, where `systemctl status` shows it.
+      const size_t lost_at = message.find("; camera lost: ");
+      notifier.SetStatus(lost_at == std::string::npos ? std::string(text)
+                                                      : text + message.substr(lost_at));
     }
     if (watchdog_us > 0 && now >= next_watchdog) {
       // Only while frame sets really flow: a stalled pipeline gets restarted.

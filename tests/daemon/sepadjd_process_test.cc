@@ -271,8 +271,8 @@ TEST_F(SepadjdTest, MeasuresARecordingWatchdogOnlyWhileFramesFlow) {
   // the pipeline stalls there, so WATCHDOG=1 must stop (systemd would
   // restart a pipeline that stalls for good) and resume with the frames.
   const testing::Cell cell = testing::MakeCell();
-  const testing::CellRecording rec =
-      testing::WriteCellRecording(cell, 40, (dir_ / "rec").string(), 19, 3.0);
+  const testing::CellRecording rec = testing::WriteCellRecording(cell, 40, (dir_ / "rec").string(),
+                                                                 {.gap_after = 19, .gap_s = 3.0});
   const fs::path config = dir_ / "cell.yaml", results = dir_ / "r.jsonl";
   std::ofstream(config) << testing::CellYaml(
       cell, rec.directory, "recorded", 0.01, nullptr,
@@ -310,6 +310,66 @@ TEST_F(SepadjdTest, MeasuresARecordingWatchdogOnlyWhileFramesFlow) {
       EXPECT_LT(e.norm(), 0.05) << "frame " << k << " target " << t;
     }
   }
+}
+
+TEST_F(SepadjdTest, CameraThatStopsIsReportedLostOthersMeasureItComesBack) {
+  // At 10 Hz, cam3 delivers nothing from frame set 10 to 39 (3 s), then
+  // frames again in step with the others.
+  const testing::Cell cell = testing::MakeCell();
+  testing::RecordingOptions ro;
+  ro.rate_hz = 10;
+  ro.missing = [](int camera, int k) { return camera == 3 && k >= 10 && k < 40; };
+  const testing::CellRecording rec =
+      testing::WriteCellRecording(cell, 60, (dir_ / "rec").string(), ro);
+  const fs::path config = dir_ / "cell.yaml", results = dir_ / "r.jsonl";
+  std::ofstream(config) << testing::CellYaml(
+      cell, rec.directory, "recorded", 0.01, nullptr,
+      "solver: {method: accelerated, max_iterations: 50, time_budget_us: 0, tolerance: 1.0e-9}\n"
+      "sync: {mode: sequence, max_wait_ms: 100, incomplete: partial, min_cameras: 2}\n"
+      "outputs:\n  dds: {enabled: false}\n  results_file: " +
+          results.string() + "\n");
+  NotifySocket notify(dir_ / "notify");
+  ASSERT_TRUE(notify.bound());
+  ::setenv("NOTIFY_SOCKET", (dir_ / "notify").c_str(), 1);
+  ChildProcess daemon({SEPADJD, "--config", config.string()}, /*capture_stderr=*/true);
+  ::unsetenv("NOTIFY_SOCKET");
+  ASSERT_GT(daemon.pid(), 0);
+  EXPECT_TRUE(notify.WaitFor("READY=1"));
+  // Lost after 2 s without a frame (the status is posted once a second).
+  EXPECT_TRUE(notify.WaitFor("camera lost: cam3"));
+  EXPECT_TRUE(notify.WaitFor("STOPPING=1"));
+  const std::string log = daemon.ReadAll();
+  EXPECT_EQ(daemon.Wait(), 0) << log;
+  // Back once it delivers again: a later status without it.
+  const std::vector<std::string>& messages = notify.messages();
+  size_t lost_at = messages.size(), back_at = messages.size();
+  for (size_t i = 0; i < messages.size(); ++i) {
+    const bool status = messages[i].find("STATUS=") != std::string::npos;
+    const bool lost = messages[i].find("camera lost: cam3") != std::string::npos;
+    if (lost && lost_at == messages.size()) lost_at = i;
+    if (status && !lost && lost_at < messages.size() && back_at == messages.size()) back_at = i;
+  }
+  EXPECT_LT(back_at, messages.size()) << "cam3 never reported back";
+
+  const std::vector<std::string> lines = SplitLines(ReadFile(results));
+  ASSERT_EQ(lines.size(), 60u);
+  int measured = 0, targets = 0;
+  for (size_t k = 0; k < lines.size(); ++k) {
+    const nlohmann::json j = nlohmann::json::parse(lines[k]);
+    ASSERT_EQ(j.at("sequence").get<uint64_t>(), k);
+    const bool gap = k >= 10 && k < 40;
+    EXPECT_EQ((j.at("flags").get<uint32_t>() & 0x1) != 0, gap) << "frame " << k;
+    for (const nlohmann::json& t : j.at("targets")) {
+      ++targets;
+      measured += (t.at("flags").get<uint32_t>() & 0x1) ? 1 : 0;
+      if (gap) {
+        EXPECT_LE(t.at("rays").get<int>(), 3) << "frame " << k;
+      }
+    }
+  }
+  // The other cameras go on measuring (the centroiding's symmetry test
+  // may cost a target one of its three rays now and then).
+  EXPECT_GE(measured, targets * 97 / 100) << measured << " of " << targets;
 }
 
 }  // namespace

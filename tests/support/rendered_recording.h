@@ -5,6 +5,7 @@
 
 #include <cstring>
 #include <fstream>
+#include <functional>
 #include <string>
 #include <vector>
 
@@ -21,12 +22,21 @@ struct CellRecording {
   std::vector<std::vector<Eigen::Vector3d>> truth;
 };
 
-// Writes `frames` frame sets into `directory` (created). The sequence of
-// frame set k is k, its timestamps k / 30 s, plus `gap_s` from frame set
-// `gap_after` + 1 on (a pause in the recording). Aborts on error (test
-// set-up).
+struct RecordingOptions {
+  double rate_hz = 30;
+  // A pause in the recording: from frame set gap_after + 1 on, the
+  // timestamps are gap_s later.
+  int gap_after = -1;
+  double gap_s = 0;
+  // missing(j, k) true leaves camera j's frame of set k out (a camera that
+  // stopped delivering).
+  std::function<bool(int, int)> missing;
+};
+
+// Writes `frames` frame sets into `directory` (created); frame set k has
+// sequence k. Aborts on error (test set-up).
 inline CellRecording WriteCellRecording(const Cell& cell, int frames, const std::string& directory,
-                                        int gap_after = -1, double gap_s = 0) {
+                                        const RecordingOptions& o = {}) {
   CellRecording rec;
   rec.directory = directory;
   auto recorder = drivers::Recorder::Create(directory, {});
@@ -42,20 +52,22 @@ inline CellRecording WriteCellRecording(const Cell& cell, int frames, const std:
     d.camera_id = c.id;
     d.width = c.width;
     d.height = c.height;
-    d.frame_rate_hz = 30;
+    d.frame_rate_hz = o.rate_hz;
     if (!(*recorder)->AddCamera(c.id, "render:" + c.id, d).ok()) std::abort();
   }
   for (int k = 0; k < frames; ++k) {
     const FrameSetImages set = RenderCell(cell, k, 1000 + k);
     rec.truth.push_back(set.truth);
     for (size_t j = 0; j < cell.cameras.size(); ++j) {
+      if (o.missing && o.missing(static_cast<int>(j), k)) continue;
       drivers::Frame f = (*pool)->Acquire();
       const RenderedFrame& r = set.frames[j];
       std::memcpy(f.mutable_data(), r.mono8.data(), r.mono8.size());
       f.camera_id = cell.cameras[j].id;
       f.sequence = static_cast<uint64_t>(k);
-      f.timestamp_ns = 1'000'000'000 + k * 33'333'333LL +
-                       (gap_after >= 0 && k > gap_after ? static_cast<int64_t>(gap_s * 1e9) : 0);
+      f.timestamp_ns =
+          1'000'000'000 + static_cast<int64_t>(k * 1e9 / o.rate_hz) +
+          (o.gap_after >= 0 && k > o.gap_after ? static_cast<int64_t>(o.gap_s * 1e9) : 0);
       f.width = r.width;
       f.height = r.height;
       f.stride_bytes = r.width;
