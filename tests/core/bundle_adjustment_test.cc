@@ -925,8 +925,10 @@ TEST(BundleAdjustment, FlagsAndDropsGrossErrors) {
 
 TEST(BundleAdjustment, FlagsPointSeenByOneCamera) {
   TestNetwork t = MakeNetwork({.seed = 71});
-  // Both solved to the optimum (not to a phi tolerance, whose stopping
-  // point depends on rounding), so that they can be compared tightly.
+  // Both solved to the optimum (not to a phi tolerance), so that they can
+  // be compared tightly: the optimum is found to within phi's round-off,
+  // which leaves the coordinates uncertain by ~sqrt(eps) of their standard
+  // deviation (2e-11 mm at -O3, 2e-8 mm at -O1, against sigma ~0.02 mm).
   AdjustmentOptions options;
   options.phi_tolerance = 0;
   options.max_iterations = 50;
@@ -954,7 +956,8 @@ TEST(BundleAdjustment, FlagsPointSeenByOneCamera) {
   // The flagged point does not take part: the rest is solved as without it,
   // and phi differs by its own misclosure.
   for (size_t i = 0; i < without.points.size(); ++i) {
-    EXPECT_LT((net.points[i].xyz - without.points[i].xyz).norm(), 1e-9) << i;
+    const double sigma = std::sqrt(reference.points[i].covariance.trace());
+    EXPECT_LT((net.points[i].xyz - without.points[i].xyz).norm(), 1e-4 * sigma) << i;
   }
   const Eigen::Vector2d r = s.observations.back().residual_px;
   EXPECT_NEAR(s.summary.phi - reference.summary.phi, r.squaredNorm() / (0.05 * 0.05),
