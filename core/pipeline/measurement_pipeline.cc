@@ -64,6 +64,7 @@ Result<std::unique_ptr<MeasurementPipeline>> MeasurementPipeline::Create(
     }
     net.points.push_back(point);
     p->known_.push_back({t.id, t.xyz});
+    p->diameter_.push_back(t.diameter);
   }
   p->points_ = static_cast<int>(net.points.size());
   // Every camera-target pair: the frame's matches are the active ones.
@@ -87,6 +88,8 @@ Result<std::unique_ptr<MeasurementPipeline>> MeasurementPipeline::Create(
     p->matchers_.push_back(std::move(m).value());
   }
   p->uv_.resize(options.detector.max_detections);
+  p->predictions_.assign(net.cameras.size(), std::vector<Prediction>(p->points_));
+  p->prediction_count_.assign(net.cameras.size(), 0);
   p->camera_ok_.assign(net.cameras.size(), 0);
   p->detect_status_.assign(net.cameras.size(), Status::Ok());
   if (Status s = p->adjuster_.SetOptions(options.adjustment); !s.ok()) return Error{s.message()};
@@ -131,13 +134,42 @@ Status MeasurementPipeline::SetMatchOptions(const MatchOptions& options) {
   return Status::Ok();
 }
 
+void MeasurementPipeline::Predict(int j) noexcept {
+  const Camera& camera = network_.cameras[j];
+  const double f =
+      camera.intrinsics.model == CameraModel::kOpenCv
+          ? camera.intrinsics[opencv_index::kFx]
+          : camera.intrinsics[photogrammetric_index::kC] / camera.intrinsics.pixel_size_mm[0];
+  int n = 0;
+  for (int i = 0; i < points_; ++i) {
+    const Eigen::Vector3d xc = camera.cam_from_world * known_[i].point_in_world;
+    if (!(xc.z() > 0)) continue;
+    const std::optional<Eigen::Vector2d> uv = Project(camera.intrinsics, xc);
+    if (!uv || (*uv)[0] < -0.5 || (*uv)[1] < -0.5 || (*uv)[0] > camera.width - 0.5 ||
+        (*uv)[1] > camera.height - 0.5) {
+      continue;
+    }
+    Prediction& p = predictions_[j][n++];
+    p.uv = *uv;
+    p.radius_px = 0.5 * std::abs(f) * diameter_[i] / xc.z();
+    p.eccentricity_px.setZero();
+  }
+  prediction_count_[j] = n;
+}
+
 void MeasurementPipeline::DetectCamera(int j) noexcept {
   const CameraImage& image = images_[j];
   if (!image.present) {
     camera_ok_[j] = 0;
     return;
   }
-  detect_status_[j] = detectors_[j].Detect(image.view);
+  if (options_.windowed) {
+    Predict(j);
+    detect_status_[j] = detectors_[j].Track(
+        image.view, std::span<const Prediction>(predictions_[j].data(), prediction_count_[j]));
+  } else {
+    detect_status_[j] = detectors_[j].Detect(image.view);
+  }
   camera_ok_[j] = detect_status_[j].ok() ? 1 : 0;
 }
 

@@ -3,7 +3,10 @@
 //
 //   1. centroiding of every present camera's image (CentroidDetector), the
 //      cameras spread over `threads` threads (the caller's and
-//      threads - 1 workers started at Create);
+//      threads - 1 workers started at Create); with `windowed`, only in
+//      windows around each target's image predicted from its current
+//      coordinates and the camera's pose (size from its diameter), with a
+//      full-frame pass at the detector's full_frame_interval;
 //   2. correspondence per camera (KnownTargetMatcher): the cell's targets,
 //      at their current coordinates (control values; the part's targets
 //      where the last frame measured them, else their nominal start), are
@@ -63,6 +66,7 @@ struct CellTarget {
   Eigen::Vector3d xyz = Eigen::Vector3d::Zero();  // control value, or nominal start
   bool control = false;
   Eigen::Vector3d sigma = Eigen::Vector3d::Zero();  // control: 0 = coordinate fixed
+  double diameter = 10;                             // cell unit: the expected blob size
 };
 
 enum class PipelineDatum { kControl, kFixedCameras };
@@ -76,6 +80,10 @@ struct PipelineOptions {
   // optimistic for very bright targets: calibration and model errors).
   double min_sigma_px = 0.01;
   int threads = 2;  // 1..16: centroiding threads, the caller's included
+  // Tracking: centroid only windows around the targets' predicted images
+  // (CentroidDetector::Track: a full-frame pass on the first frame set and
+  // every detector.full_frame_interval-th), else every frame in full.
+  bool windowed = true;
 
   Status Validate() const;
 };
@@ -123,6 +131,7 @@ class MeasurementPipeline {
  private:
   MeasurementPipeline() = default;
   void DetectCamera(int j) noexcept;
+  void Predict(int j) noexcept;
   void WorkerLoop(int worker) noexcept;
 
   PipelineOptions options_;
@@ -135,6 +144,10 @@ class MeasurementPipeline {
   std::vector<uint8_t> active_;      // per observation
   std::vector<KnownTarget> known_;   // per point, current coordinates
   std::vector<Eigen::Vector2d> uv_;  // detections of one camera
+  std::vector<double> diameter_;     // per point
+  // Per camera: the predicted images of the targets (windowed mode).
+  std::vector<std::vector<Prediction>> predictions_;
+  std::vector<int> prediction_count_;
   std::vector<unsigned char> camera_ok_;
   std::vector<Status> detect_status_;  // per camera, from the last Process
   // The state before the solve, restored when it fails.

@@ -41,34 +41,47 @@ struct Cell {
   std::vector<Eigen::Vector3d> part;  // part targets in the part's frame
 };
 
-inline Cell MakeCell() {
+// The default: 640x480 cameras, 6 control + 4x3 part targets (tests).
+// The benchmark's: 1024x1024 (1 MPix), f 1400 px, 6 control + 12x8 part
+// targets, 40 mm apart (about 35 px in the images).
+struct CellOptions {
+  int width = 640, height = 480;
+  double focal_px = 900;
+  int part_columns = 4, part_rows = 3;
+  double part_spacing_x = 80, part_spacing_y = 70;
+};
+
+inline Cell MakeCell(const CellOptions& o = {}) {
   Cell cell;
   const Eigen::Vector3d centers[] = {
       {-900, -300, 1400}, {900, -300, 1400}, {300, 900, 1400}, {-300, -900, 1300}};
   for (int j = 0; j < 4; ++j) {
     Camera c;
     c.id = "cam" + std::to_string(j);
-    c.width = 640;
-    c.height = 480;
+    c.width = o.width;
+    c.height = o.height;
     c.intrinsics.model = CameraModel::kOpenCv;
-    c.intrinsics[opencv_index::kFx] = 900;
-    c.intrinsics[opencv_index::kFy] = 900;
-    c.intrinsics[opencv_index::kCx] = 319.5;
-    c.intrinsics[opencv_index::kCy] = 239.5;
+    c.intrinsics[opencv_index::kFx] = o.focal_px;
+    c.intrinsics[opencv_index::kFy] = o.focal_px;
+    c.intrinsics[opencv_index::kCx] = (o.width - 1) / 2.0;
+    c.intrinsics[opencv_index::kCy] = (o.height - 1) / 2.0;
     c.intrinsics[opencv_index::kK1] = -0.05;
     c.cam_from_world = LookAt(centers[j], Eigen::Vector3d(0, 0, 60));
     cell.cameras.push_back(c);
   }
   const Eigen::Vector3d control[] = {{-300, -250, 0}, {300, -250, 0}, {300, 250, 0},
                                      {-300, 250, 0},  {0, -250, 80},  {0, 250, 80}};
-  for (int k = 0; k < 6; ++k)
+  for (int k = 0; k < 6; ++k) {
     cell.targets.push_back({1001 + k, control[k], true, Eigen::Vector3d::Zero()});
-  for (int a = 0; a < 4; ++a) {
-    for (int b = 0; b < 3; ++b) {
-      const Eigen::Vector3d p(-120 + 80 * a, -70 + 70 * b, 60 + 15 * ((a + b) % 3));
+  }
+  for (int a = 0; a < o.part_columns; ++a) {
+    for (int b = 0; b < o.part_rows; ++b) {
+      const Eigen::Vector3d p(o.part_spacing_x * (a - (o.part_columns - 1) / 2.0),
+                              o.part_spacing_y * (b - (o.part_rows - 1) / 2.0),
+                              60 + 15 * ((a + b) % 3));
       cell.part.push_back(p);
       cell.targets.push_back(
-          {static_cast<int64_t>(1 + cell.part.size()), p, false, Eigen::Vector3d::Zero()});
+          {static_cast<int64_t>(cell.part.size()), p, false, Eigen::Vector3d::Zero()});
     }
   }
   return cell;
