@@ -119,9 +119,18 @@ ImageView RenderedFrame::view() const {
 double AddBlurredPolygon(const std::vector<Eigen::Vector2d>& polygon, double psf_sigma_px,
                          double max_edge_px, double scale, int width, int height,
                          std::vector<double>* image) {
+  BlurWorkspace workspace;
+  return AddBlurredPolygon(polygon, psf_sigma_px, max_edge_px, scale, width, height, image->data(),
+                           &workspace);
+}
+
+double AddBlurredPolygon(std::span<const Eigen::Vector2d> polygon, double psf_sigma_px,
+                         double max_edge_px, double scale, int width, int height, double* image,
+                         BlurWorkspace* workspace) {
   if (polygon.size() < 3) return 0;
   // Midpoints and dy of the subdivided edges.
-  std::vector<Eigen::Vector3d> pieces;  // (x_mid, y_mid, dy)
+  std::vector<Eigen::Vector3d>& pieces = workspace->pieces;
+  pieces.clear();
   double shoelace = 0;
   Eigen::Vector2d lo = polygon[0], hi = polygon[0];
   for (size_t e = 0; e < polygon.size(); ++e) {
@@ -147,7 +156,11 @@ double AddBlurredPolygon(const std::vector<Eigen::Vector2d>& polygon, double psf
   if (i0 > i1 || j0 > j1) return 0;
   const int wx = i1 - i0 + 1, wy = j1 - j0 + 1;
   const int n = static_cast<int>(pieces.size());
-  Eigen::MatrixXd gx(n, wx), gy(n, wy);
+  workspace->gx.resize(static_cast<size_t>(n) * wx);
+  workspace->gy.resize(static_cast<size_t>(n) * wy);
+  workspace->window.resize(static_cast<size_t>(wx) * wy);
+  Eigen::Map<Eigen::MatrixXd> gx(workspace->gx.data(), n, wx), gy(workspace->gy.data(), n, wy);
+  Eigen::Map<Eigen::MatrixXd> window(workspace->window.data(), wx, wy);  // (column, row)
   for (int e = 0; e < n; ++e) {
     const Eigen::Vector3d& p = pieces[e];
     for (int c = 0; c < wx; ++c) {
@@ -159,10 +172,11 @@ double AddBlurredPolygon(const std::vector<Eigen::Vector2d>& polygon, double psf
       gy(e, r) = std::abs(s) > reach ? 0.0 : PixelKernel(s, psf_sigma_px) * p.z();
     }
   }
-  const Eigen::MatrixXd window = (sign * scale) * (gx.transpose() * gy);  // (column, row)
+  window.noalias() = gx.transpose() * gy;
+  window *= sign * scale;
   double peak = 0;
   for (int r = 0; r < wy; ++r) {
-    double* row = image->data() + static_cast<size_t>(j0 + r) * width;
+    double* row = image + static_cast<size_t>(j0 + r) * width;
     for (int c = 0; c < wx; ++c) {
       row[i0 + c] += window(c, r);
       peak = std::max(peak, window(c, r));

@@ -48,6 +48,7 @@
 #include <Eigen/Core>
 #include <cstdint>
 #include <optional>
+#include <span>
 #include <vector>
 
 #include "core/camera/camera_model.h"
@@ -198,5 +199,19 @@ Result<TargetField> MakeTargetField(const TargetFieldOptions& options);
 double AddBlurredPolygon(const std::vector<Eigen::Vector2d>& polygon, double psf_sigma_px,
                          double max_edge_px, double scale, int width, int height,
                          std::vector<double>* image);
+
+// Scratch memory of the workspace form below: it grows to the largest
+// polygon and window seen, then is reused (no allocation after that).
+struct BlurWorkspace {
+  std::vector<Eigen::Vector3d> pieces;  // (x_mid, y_mid, dy) of the subdivided edges
+  std::vector<double> gx, gy, window;
+};
+// The same into `image` (row-major, width x height, not resized), with the
+// scratch in `workspace`: allocation-free once the workspace is large
+// enough. The synthetic camera renders each target into a small window
+// with it (polygon in window coordinates).
+double AddBlurredPolygon(std::span<const Eigen::Vector2d> polygon, double psf_sigma_px,
+                         double max_edge_px, double scale, int width, int height, double* image,
+                         BlurWorkspace* workspace);
 
 }  // namespace sepadj
