@@ -62,6 +62,33 @@ detection:
 
 control:                             # either points: [{id, xyz, sigma}] or file:
   file: example-control.csv          # CSV: id, x, y, z[, sx, sy, sz]
+  diameter: 10                       # target diameter, cell unit, > 0 (rendering,
+                                     # detection expectations)
+
+targets:                             # optional: the moving part's targets
+  diameter: 6                        # cell unit, > 0 (default 10)
+  points:                            # either points: [{id, xyz}] or file: part.csv
+    - {id: 1, xyz: [-120, -80, 60]}  #   (CSV: id, x, y, z; no sigma). Nominal
+    - {id: 2, xyz: [120, -80, 60]}   #   start coordinates, tracked from there;
+    - {id: 3, xyz: [120, 80, 60]}    #   ids unique among control and part targets
+    - {id: 4, xyz: [-120, 80, 110]}
+
+scene:                               # optional; rendered by driver: synthetic
+  motion:                            # cameras only (read and checked always)
+    center: [0, 0, 0]                # a point of the rotation axis, cell unit
+    axis: [0, 0, 1]                  # not zero; normalised
+    rotation_deg_per_s: 0            # about axis through center (default 0)
+    oscillation_mm: [0, 0, 0]        # amplitude of a sin(2 pi t / period) shift
+    oscillation_period_s: 8          # > 0; required when oscillation_mm is not 0
+  signal_e: 2000                     # e- in a pixel inside a target, > 0
+  background_e: 100                  # e- per pixel, >= 0
+  read_noise_e: 5                    # e- rms, >= 0
+  psf_sigma_px: 0.8                  # Gaussian blur, 0.25..20 px
+  pixel_format: Mono8                # Mono8 | Mono16
+  bit_depth: 8                       # Mono8: 8; Mono16: 9..16 (default 16)
+  full_well_e: 4000                  # > signal_e + background_e
+  # Every target's normal points at the mean of the camera centres (part
+  # targets' normals then turn with the part): each camera sees it.
 
 solver:
   method: accelerated                # separate | accelerated | bundle

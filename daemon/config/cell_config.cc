@@ -68,9 +68,28 @@ class CellParser {
                        Intrinsics* k);
   void ParsePose(const YAML::Node& node, const std::string& path, Rigid3* cam_from_world);
   void ParseDetection(const YAML::Node& node, const std::string& path, DetectionConfig* d);
-  void ParseControl(const YAML::Node& node, const std::string& path, CellConfig* cell);
-  void ReadControlCsv(const YAML::Node& at, const std::string& path, const std::string& file,
-                      std::vector<ControlTarget>* out);
+  // Where a target was given, for messages about it after reading.
+  struct TargetPlace {
+    YAML::Mark mark;
+    std::string path;
+    std::string prefix;  // "part.csv:4: " for a CSV line, else empty
+  };
+  // control: and targets: share their forms (points or a CSV file, and a
+  // diameter); `control` selects the keys (sigma) and the messages.
+  struct TargetList {
+    bool control = true;
+    std::vector<ControlTarget>* out = nullptr;
+    std::vector<TargetPlace>* places = nullptr;  // may be null
+    std::string* file = nullptr;
+    double* diameter = nullptr;
+    bool* read_ok = nullptr;
+    const char* Kind() const { return control ? "control target" : "part target"; }
+  };
+  void ParseTargetList(const YAML::Node& node, const std::string& path, const TargetList& list);
+  void ReadTargetCsv(const YAML::Node& at, const std::string& path, const std::string& file,
+                     const TargetList& list);
+  void ParseScene(const YAML::Node& node, const std::string& path, SceneConfig* scene);
+  void ParseMotion(const YAML::Node& node, const std::string& path, PartMotion* motion);
   void ParseSolver(const YAML::Node& node, const std::string& path, SolverConfig* s);
   void ParseSync(const YAML::Node& node, const std::string& path, SyncConfig* s);
   void ParseOutputs(const YAML::Node& node, const std::string& path, OutputsConfig* o);
@@ -86,6 +105,8 @@ class CellParser {
   std::string base_dir_;
   bool cameras_read_ = false;  // the cameras sequence could be read
   bool control_read_ = true;   // the control targets could be read
+  bool targets_read_ = true;   // the part targets could be read
+  std::vector<TargetPlace> target_places_;
 };
 
 std::optional<std::string> CellParser::ExistingPath(const YAML::Node& node, const std::string& path,
@@ -124,8 +145,8 @@ Result<CellConfig> CellParser::Parse(const std::string& text) {
     return Error{c_.Message()};
   }
   if (!c_.Mapping(root, "",
-                  {"system_id", "cameras", "detection", "control", "solver", "sync", "outputs",
-                   "logging"})) {
+                  {"system_id", "cameras", "detection", "control", "targets", "scene", "solver",
+                   "sync", "outputs", "logging"})) {
     return Error{c_.Message()};
   }
   Set(c_.String(c_.Get(root, "", "system_id", true), "system_id"), &cell.system_id);
@@ -155,7 +176,29 @@ Result<CellConfig> CellParser::Parse(const std::string& text) {
     ParseDetection(n, "detection", &cell.detection);
   }
   if (const YAML::Node n = c_.Get(root, "", "control"); n.IsDefined()) {
-    ParseControl(n, "control", &cell);
+    ParseTargetList(
+        n, "control",
+        {true, &cell.control, nullptr, &cell.control_file, &cell.control_diameter, &control_read_});
+  }
+  std::vector<ControlTarget> part;
+  if (const YAML::Node n = c_.Get(root, "", "targets"); n.IsDefined()) {
+    ParseTargetList(n, "targets",
+                    {false, &part, &target_places_, &cell.targets_file, &cell.targets_diameter,
+                     &targets_read_});
+  }
+  for (std::size_t i = 0; i < part.size(); ++i) {
+    for (const ControlTarget& c : cell.control) {
+      if (c.id == part[i].id) {
+        const TargetPlace& at = target_places_[i];
+        c_.Report(at.mark, at.path,
+                  at.prefix + "part target id " + std::to_string(c.id) +
+                      " is also a control target id (ids must be unique in the cell)");
+      }
+    }
+    cell.targets.push_back({part[i].id, part[i].xyz});
+  }
+  if (const YAML::Node n = c_.Get(root, "", "scene"); n.IsDefined()) {
+    ParseScene(n, "scene", &cell.scene);
   }
   if (const YAML::Node n = c_.Get(root, "", "solver"); n.IsDefined()) {
     ParseSolver(n, "solver", &cell.solver);
@@ -435,52 +478,58 @@ void CellParser::ParseDetection(const YAML::Node& node, const std::string& path,
   }
 }
 
-void CellParser::ParseControl(const YAML::Node& node, const std::string& path, CellConfig* cell) {
-  if (!c_.Mapping(node, path, {"points", "file"})) {
-    control_read_ = false;
+void CellParser::ParseTargetList(const YAML::Node& node, const std::string& path,
+                                 const TargetList& list) {
+  if (!c_.Mapping(node, path, {"points", "file", "diameter"})) {
+    *list.read_ok = false;
     return;
   }
+  Set(c_.Number(c_.Get(node, path, "diameter"), KeyPath(path, "diameter"), NumberRule::Positive()),
+      list.diameter);
   const bool has_points = c_.Has(node, "points"), has_file = c_.Has(node, "file");
   if (has_points == has_file) {
     c_.Report(node.Mark(), path,
               has_points ? "give either points or file, not both"
                          : "expected points (a sequence) or file (a CSV file)");
-    control_read_ = false;
+    *list.read_ok = false;
     return;
   }
-  std::vector<ControlTarget>& out = cell->control;
+  std::vector<ControlTarget>& out = *list.out;
   if (has_file) {
     const YAML::Node file_node = c_.Get(node, path, "file");
     const auto resolved = ExistingPath(file_node, KeyPath(path, "file"), false);
     if (!resolved) {
-      control_read_ = false;
+      *list.read_ok = false;
       return;
     }
-    cell->control_file = *resolved;
-    ReadControlCsv(file_node, KeyPath(path, "file"), *resolved, &out);
+    *list.file = *resolved;
+    ReadTargetCsv(file_node, KeyPath(path, "file"), *resolved, list);
     return;
   }
   const YAML::Node points = c_.Get(node, path, "points");
   const std::string ppath = KeyPath(path, "points");
   if (!points.IsSequence()) {
     c_.Report(points.Mark(), ppath, "expected a sequence, got " + YamlChecker::Describe(points));
-    control_read_ = false;
+    *list.read_ok = false;
     return;
   }
   for (size_t i = 0; i < points.size(); ++i) {
     const std::string p = IndexPath(ppath, i);
     const YAML::Node pt = points[i];
-    if (!c_.Mapping(pt, p, {"id", "xyz", "sigma"})) {
-      control_read_ = false;
+    const bool is_map =
+        list.control ? c_.Mapping(pt, p, {"id", "xyz", "sigma"}) : c_.Mapping(pt, p, {"id", "xyz"});
+    if (!is_map) {
+      *list.read_ok = false;
       continue;
     }
     ControlTarget t;
     const auto id = c_.Integer(c_.Get(pt, p, "id", true), KeyPath(p, "id"), INT64_MIN, INT64_MAX);
     const auto xyz = c_.Numbers(c_.Get(pt, p, "xyz", true), KeyPath(p, "xyz"), 3);
-    const auto sigma =
-        c_.Numbers(c_.Get(pt, p, "sigma"), KeyPath(p, "sigma"), 3, NumberRule::NonNegative());
+    const auto sigma = list.control ? c_.Numbers(c_.Get(pt, p, "sigma"), KeyPath(p, "sigma"), 3,
+                                                 NumberRule::NonNegative())
+                                    : std::nullopt;
     if (!id || !xyz) {
-      control_read_ = false;
+      *list.read_ok = false;
       continue;
     }
     t.id = *id;
@@ -489,22 +538,24 @@ void CellParser::ParseControl(const YAML::Node& node, const std::string& path, C
     for (size_t j = 0; j < out.size(); ++j) {
       if (out[j].id == t.id) {
         c_.Report(pt.Mark(), KeyPath(p, "id"),
-                  "duplicate control target id " + std::to_string(t.id) + " (also " +
-                      IndexPath(ppath, j) + ")");
+                  std::string("duplicate ") + list.Kind() + " id " + std::to_string(t.id) +
+                      " (also " + IndexPath(ppath, j) + ")");
       }
     }
     out.push_back(t);
+    if (list.places) list.places->push_back({pt.Mark(), KeyPath(p, "id"), ""});
   }
 }
 
-// CSV: one target a line, "id,x,y,z" or "id,x,y,z,sx,sy,sz"; '#' starts a
-// comment; a first line whose first field is "id" is a header.
-void CellParser::ReadControlCsv(const YAML::Node& at, const std::string& path,
-                                const std::string& file, std::vector<ControlTarget>* out) {
+// CSV: one target a line, "id,x,y,z" or (control only) "id,x,y,z,sx,sy,sz";
+// '#' starts a comment; a first line whose first field is "id" is a header.
+void CellParser::ReadTargetCsv(const YAML::Node& at, const std::string& path,
+                               const std::string& file, const TargetList& list) {
+  std::vector<ControlTarget>* out = list.out;
   std::ifstream in(file);
   if (!in) {
     c_.Report(at.Mark(), path, file + ": cannot be read");
-    control_read_ = false;
+    *list.read_ok = false;
     return;
   }
   const std::string name = fs::path(file).filename().string();
@@ -526,11 +577,14 @@ void CellParser::ReadControlCsv(const YAML::Node& at, const std::string& path,
     first = false;
     if (header) continue;
     const std::string where = name + ":" + std::to_string(line_no);
-    if (fields.size() != 4 && fields.size() != 7) {
+    if (list.control ? fields.size() != 4 && fields.size() != 7 : fields.size() != 4) {
       c_.Report(at.Mark(), path,
-                where + ": expected 4 or 7 columns (id, x, y, z[, sx, sy, sz]), got " +
+                where +
+                    (list.control ? ": expected 4 or 7 columns (id, x, y, z[, sx, sy, sz]), got "
+                                  : ": expected 4 columns (id, x, y, z; part targets have no "
+                                    "sigma), got ") +
                     std::to_string(fields.size()));
-      control_read_ = false;
+      *list.read_ok = false;
       continue;
     }
     static constexpr const char* kColumns[] = {"id", "x", "y", "z", "sx", "sy", "sz"};
@@ -562,16 +616,84 @@ void CellParser::ReadControlCsv(const YAML::Node& at, const std::string& path,
       }
     }
     if (!good) {
-      control_read_ = false;
+      *list.read_ok = false;
       continue;
     }
     for (const ControlTarget& o : *out) {
       if (o.id == t.id) {
-        c_.Report(at.Mark(), path, where + ": duplicate control target id " + std::to_string(t.id));
+        c_.Report(at.Mark(), path,
+                  where + ": duplicate " + list.Kind() + " id " + std::to_string(t.id));
         good = false;
       }
     }
-    if (good) out->push_back(t);
+    if (good) {
+      out->push_back(t);
+      if (list.places) list.places->push_back({at.Mark(), path, where + ": "});
+    }
+  }
+}
+
+void CellParser::ParseScene(const YAML::Node& node, const std::string& path, SceneConfig* scene) {
+  if (!c_.Mapping(node, path,
+                  {"motion", "signal_e", "background_e", "read_noise_e", "psf_sigma_px",
+                   "pixel_format", "bit_depth", "full_well_e"})) {
+    return;
+  }
+  auto get = [&](std::string_view key) { return c_.Get(node, path, key); };
+  auto at = [&](std::string_view key) { return KeyPath(path, key); };
+  if (const YAML::Node m = get("motion"); m.IsDefined()) {
+    ParseMotion(m, at("motion"), &scene->motion);
+  }
+  Set(c_.Number(get("signal_e"), at("signal_e"), NumberRule::Positive()), &scene->signal_e);
+  Set(c_.Number(get("background_e"), at("background_e"), NumberRule::NonNegative()),
+      &scene->background_e);
+  Set(c_.Number(get("read_noise_e"), at("read_noise_e"), NumberRule::NonNegative()),
+      &scene->read_noise_e);
+  Set(c_.Number(get("psf_sigma_px"), at("psf_sigma_px"), NumberRule::Range(0.25, 20)),
+      &scene->psf_sigma_px);
+  Set(c_.Word(get("pixel_format"), at("pixel_format"), {"Mono8", "Mono16"}), &scene->pixel_format);
+  const bool mono8 = scene->pixel_format == "Mono8";
+  scene->bit_depth = mono8 ? 8 : 16;
+  Set(mono8 ? c_.Integer(get("bit_depth"), at("bit_depth"), 8, 8)
+            : c_.Integer(get("bit_depth"), at("bit_depth"), 9, 16),
+      &scene->bit_depth);
+  const YAML::Node well = get("full_well_e");
+  Set(c_.Number(well, at("full_well_e"), NumberRule::Positive()), &scene->full_well_e);
+  if (scene->signal_e + scene->background_e >= scene->full_well_e) {
+    c_.Report(well.IsDefined() ? well.Mark() : node.Mark(), at("full_well_e"),
+              "must be larger than signal_e + background_e (" +
+                  std::to_string(scene->signal_e + scene->background_e) +
+                  " e-), or every target saturates");
+  }
+}
+
+void CellParser::ParseMotion(const YAML::Node& node, const std::string& path, PartMotion* m) {
+  if (!c_.Mapping(
+          node, path,
+          {"center", "axis", "rotation_deg_per_s", "oscillation_mm", "oscillation_period_s"})) {
+    return;
+  }
+  auto get = [&](std::string_view key) { return c_.Get(node, path, key); };
+  auto at = [&](std::string_view key) { return KeyPath(path, key); };
+  auto vec = [](const std::vector<double>& v) { return Eigen::Vector3d(v[0], v[1], v[2]); };
+  if (auto v = c_.Numbers(get("center"), at("center"), 3)) m->center = vec(*v);
+  const YAML::Node axis = get("axis");
+  if (auto v = c_.Numbers(axis, at("axis"), 3)) {
+    if (vec(*v).norm() == 0) {
+      c_.Report(axis.Mark(), at("axis"), "must not be the zero vector (the rotation axis)");
+    } else {
+      m->axis = vec(*v).normalized();
+    }
+  }
+  Set(c_.Number(get("rotation_deg_per_s"), at("rotation_deg_per_s")), &m->rotation_deg_per_s);
+  const YAML::Node amplitude = get("oscillation_mm");
+  if (auto v = c_.Numbers(amplitude, at("oscillation_mm"), 3)) m->oscillation_amplitude = vec(*v);
+  const YAML::Node period = get("oscillation_period_s");
+  Set(c_.Number(period, at("oscillation_period_s"), NumberRule::Positive()),
+      &m->oscillation_period_s);
+  if (!m->oscillation_amplitude.isZero() && !period.IsDefined()) {
+    c_.Report(amplitude.Mark(), at("oscillation_period_s"),
+              "required when oscillation_mm is not zero");
   }
 }
 

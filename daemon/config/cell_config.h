@@ -1,8 +1,10 @@
 // The cell file (YAML): everything sepadjd needs to measure one cell —
 // system id; cameras (driver and its settings, calibration inline or
 // imported from an OpenCV cv::FileStorage file, starting pose); detection;
-// control targets (inline or CSV); solver; frame-set sync; outputs (DDS and
-// results file); logging. config/example-cell.yaml is the annotated
+// control targets (inline or CSV) and the part's targets (inline or CSV,
+// their nominal start coordinates); the synthetic scene (the part's motion
+// and the rendering, used by synthetic cameras only); solver; frame-set
+// sync; outputs (DDS and results file); logging. config/example-cell.yaml is the annotated
 // reference of every key; config/demo.yaml is the embedded default.
 //
 // Reading is strict and reports every problem at once, one line each,
@@ -37,6 +39,7 @@
 #include "core/adjust/summary.h"
 #include "core/common/result.h"
 #include "core/network/network.h"
+#include "core/sim/moving_scene.h"
 
 namespace sepadj::config {
 
@@ -96,6 +99,34 @@ struct ControlTarget {
   Eigen::Vector3d sigma = Eigen::Vector3d::Zero();  // 0: coordinate fixed
 };
 
+// A target on the moving part: its id and nominal start coordinates (the
+// pipeline tracks it from there; in the synthetic scene, its position at
+// t = 0). Ids are unique among control and part targets together.
+struct PartTarget {
+  int64_t id = 0;
+  Eigen::Vector3d xyz = Eigen::Vector3d::Zero();
+};
+
+// The synthetic scene (`scene:`), read and validated whatever the drivers,
+// used only by `driver: synthetic` cameras and `sepadj simulate
+// --recording`. The part moves as core/sim/moving_scene.h describes
+// (`oscillation_mm` is PartMotion::oscillation_amplitude, in the cell's
+// unit). Rendering as core/sim/target_renderer.h: signal and background in
+// electrons, read noise in e- rms, Gaussian blur sigma in pixels, the
+// format and its significant bits, the full well (e-). Target normals are
+// not configured: each target faces the mean of the camera centres
+// (SceneFromCell, daemon/config/scene_from_cell.h).
+struct SceneConfig {
+  PartMotion motion;                   // default: the part stands still
+  double signal_e = 2000;              // > 0
+  double background_e = 100;           // >= 0
+  double read_noise_e = 5;             // >= 0
+  double psf_sigma_px = 0.8;           // [0.25, 20]
+  std::string pixel_format = "Mono8";  // Mono8 | Mono16
+  int bit_depth = 8;                   // Mono8: 8; Mono16: 9..16 (default 16)
+  double full_well_e = 4000;           // > signal_e + background_e
+};
+
 enum class Datum { kControl, kFixedCameras, kFree };
 std::string_view DatumName(Datum datum);
 
@@ -144,7 +175,13 @@ struct CellConfig {
   std::vector<CameraConfig> cameras;
   DetectionConfig detection;
   std::vector<ControlTarget> control;
-  std::string control_file;  // absolute path, empty when inline
+  std::string control_file;      // absolute path, empty when inline
+  double control_diameter = 10;  // control.diameter, cell unit, > 0
+  // The part's targets (`targets:`), empty when the section is absent.
+  std::vector<PartTarget> targets;
+  std::string targets_file;      // absolute path, empty when inline
+  double targets_diameter = 10;  // targets.diameter, cell unit, > 0
+  SceneConfig scene;
   SolverConfig solver;
   SyncConfig sync;
   OutputsConfig outputs;

@@ -111,6 +111,12 @@ TEST_F(CellConfigTest, ExampleCellReadsEveryForm) {
   EXPECT_EQ(cell->control[1].id, 2002);
   EXPECT_DOUBLE_EQ(cell->control[1].xyz.x(), 750.020);
   EXPECT_DOUBLE_EQ(cell->control[1].sigma.z(), 0.01);
+  EXPECT_DOUBLE_EQ(cell->control_diameter, 10);
+  ASSERT_EQ(cell->targets.size(), 4u);
+  EXPECT_EQ(cell->targets[3].xyz, Eigen::Vector3d(-120, 80, 110));
+  EXPECT_DOUBLE_EQ(cell->targets_diameter, 6);
+  EXPECT_DOUBLE_EQ(cell->scene.motion.oscillation_period_s, 8);
+  EXPECT_DOUBLE_EQ(cell->scene.full_well_e, 4000);
   EXPECT_EQ(cell->solver.max_iterations, 30);
   EXPECT_EQ(cell->sync.min_cameras, 3);
   EXPECT_EQ(cell->outputs.dds.topic_prefix, "cella_");
@@ -148,7 +154,7 @@ TEST_F(CellConfigTest, WrongTypeNamesPlaceAndValue) {
 TEST_F(CellConfigTest, UnknownAndDuplicateKeys) {
   EXPECT_EQ(Errors(Cell() + "solvr: {}\n"),
             "cell.yaml:24:1: solvr: unknown key (allowed here: system_id, cameras, detection, "
-            "control, solver, sync, outputs, logging)");
+            "control, targets, scene, solver, sync, outputs, logging)");
   EXPECT_EQ(Errors(Cell() + "solver: {method: separate, method: bundle}\n"),
             "cell.yaml:24:28: solver.method: duplicate key");
 }
@@ -287,6 +293,123 @@ TEST_F(CellConfigTest, ControlCsv) {
             "cell.yaml:19:17: control.file: bad.csv:4: duplicate control target id 1\n"
             "cell.yaml:19:17: control.file: bad.csv:5: column 5 (sx): expected a number >= 0, "
             "got '-1'");
+}
+
+// Part targets (inline), target diameters and the synthetic scene; lines
+// from 24 on follow Cell()'s text.
+const std::string kPartAndScene =
+    "targets:\n"                           // 24
+    "  diameter: 8\n"                      // 25
+    "  points:\n"                          // 26
+    "    - {id: 11, xyz: [0, 0, 50]}\n"    // 27
+    "    - {id: 12, xyz: [100, 0, 50]}\n"  // 28
+    "scene:\n"                             // 29
+    "  motion: {center: [1, 2, 3], axis: [0, 0, 2], rotation_deg_per_s: 6,"
+    " oscillation_mm: [40, 0, 0], oscillation_period_s: 8}\n"  // 30
+    "  signal_e: 2500\n"                                       // 31
+    "  pixel_format: Mono16\n";                                // 32
+
+TEST_F(CellConfigTest, PartTargetsAndScene) {
+  Result<CellConfig> cell = Parse(Cell(kCamera0 + kCamera1, kControl + kPartAndScene));
+  ASSERT_TRUE(cell.ok()) << cell.error().message;
+  EXPECT_DOUBLE_EQ(cell->control_diameter, 10);  // the default
+  EXPECT_DOUBLE_EQ(cell->targets_diameter, 8);
+  ASSERT_EQ(cell->targets.size(), 2u);
+  EXPECT_EQ(cell->targets[1].id, 12);
+  EXPECT_EQ(cell->targets[1].xyz, Eigen::Vector3d(100, 0, 50));
+  const SceneConfig& scene = cell->scene;
+  EXPECT_EQ(scene.motion.center, Eigen::Vector3d(1, 2, 3));
+  EXPECT_EQ(scene.motion.axis, Eigen::Vector3d(0, 0, 1));
+  EXPECT_DOUBLE_EQ(scene.motion.rotation_deg_per_s, 6);
+  EXPECT_EQ(scene.motion.oscillation_amplitude, Eigen::Vector3d(40, 0, 0));
+  EXPECT_DOUBLE_EQ(scene.motion.oscillation_period_s, 8);
+  EXPECT_DOUBLE_EQ(scene.signal_e, 2500);
+  EXPECT_DOUBLE_EQ(scene.background_e, 100);
+  EXPECT_EQ(scene.pixel_format, "Mono16");
+  EXPECT_EQ(scene.bit_depth, 16);  // Mono16's default
+  // Without the sections: no part targets, a scene standing still.
+  Result<CellConfig> plain = Parse(Cell());
+  ASSERT_TRUE(plain.ok());
+  EXPECT_TRUE(plain->targets.empty());
+  EXPECT_TRUE(plain->scene.motion.oscillation_amplitude.isZero());
+  EXPECT_EQ(plain->scene.bit_depth, 8);
+  // Diameter of the control targets; the part's from a CSV file.
+  Write("part.csv", "id,x,y,z\n# the plate\n21,0,0,50\n22,10,0,50\n");
+  cell = Parse(Cell(kCamera0 + kCamera1,
+                    kControl + "  diameter: 20\ntargets: {file: part.csv, diameter: 6}\n"));
+  ASSERT_TRUE(cell.ok()) << cell.error().message;
+  EXPECT_DOUBLE_EQ(cell->control_diameter, 20);
+  EXPECT_DOUBLE_EQ(cell->targets_diameter, 6);
+  EXPECT_EQ(fs::path(cell->targets_file).filename(), "part.csv");
+  ASSERT_EQ(cell->targets.size(), 2u);
+  EXPECT_EQ(cell->targets[1].xyz, Eigen::Vector3d(10, 0, 50));
+}
+
+TEST_F(CellConfigTest, PartTargetProblems) {
+  // An id of a control target, a duplicate, a sigma, a bad diameter.
+  EXPECT_EQ(Errors(Cell(kCamera0 + kCamera1,
+                        kControl + "  diameter: 0\n"
+                                   "targets:\n"
+                                   "  diameter: -1\n"
+                                   "  points:\n"
+                                   "    - {id: 2, xyz: [0, 0, 50]}\n"
+                                   "    - {id: 11, xyz: [0, 0, 50], sigma: [1, 1, 1]}\n"
+                                   "    - {id: 12, xyz: [0, 0, 50]}\n"
+                                   "    - {id: 12, xyz: [5, 0, 50]}\n")),
+            "cell.yaml:24:13: control.diameter: expected a positive number, got '0'\n"
+            "cell.yaml:26:13: targets.diameter: expected a positive number, got '-1'\n"
+            "cell.yaml:28:7: targets.points[0].id: part target id 2 is also a control target id "
+            "(ids must be unique in the cell)\n"
+            "cell.yaml:29:33: targets.points[1].sigma: unknown key (allowed here: id, xyz)\n"
+            "cell.yaml:31:7: targets.points[3].id: duplicate part target id 12 (also "
+            "targets.points[2])");
+  // The CSV form: the control file's parser, without sigma columns.
+  Write("part.csv", "21,0,0,50\n3,1,1,1\n22,0,0,50,1,1,1\n21,5,5,5\n23,x,0,0\n");
+  EXPECT_EQ(Errors(Cell(kCamera0 + kCamera1, kControl + "targets: {file: part.csv}\n")),
+            "cell.yaml:24:17: targets.file: part.csv:3: expected 4 columns (id, x, y, z; part "
+            "targets have no sigma), got 7\n"
+            "cell.yaml:24:17: targets.file: part.csv:4: duplicate part target id 21\n"
+            "cell.yaml:24:17: targets.file: part.csv:5: column 2 (x): expected a number, got 'x'\n"
+            "cell.yaml:24:17: targets.file: part.csv:2: part target id 3 is also a control "
+            "target id (ids must be unique in the cell)");
+  EXPECT_EQ(Errors(Cell(kCamera0 + kCamera1, kControl + "targets: {diameter: 5}\n")),
+            "cell.yaml:24:10: targets: expected points (a sequence) or file (a CSV file)");
+  EXPECT_EQ(Errors(Cell(kCamera0 + kCamera1, kControl + "targets: {file: none.csv}\n")),
+            "cell.yaml:24:17: targets.file: file 'none.csv' does not exist (looked for " +
+                (dir_ / "none.csv").string() + ")");
+}
+
+TEST_F(CellConfigTest, SceneProblems) {
+  auto scene_errors = [&](const std::string& scene) {
+    return Errors(Cell(kCamera0 + kCamera1, kControl + "scene: " + scene + "\n"));
+  };
+  EXPECT_EQ(scene_errors("{colour: red}"),
+            "cell.yaml:24:9: scene.colour: unknown key (allowed here: motion, signal_e, "
+            "background_e, read_noise_e, psf_sigma_px, pixel_format, bit_depth, full_well_e)");
+  EXPECT_EQ(scene_errors("{pixel_format: Mono12, psf_sigma_px: 0.1, read_noise_e: -1}"),
+            "cell.yaml:24:23: scene.pixel_format: expected one of Mono8, Mono16; got 'Mono12'\n"
+            "cell.yaml:24:45: scene.psf_sigma_px: expected a number in [0.25, 20], got '0.1'\n"
+            "cell.yaml:24:64: scene.read_noise_e: expected a number >= 0, got '-1'");
+  EXPECT_EQ(scene_errors("{bit_depth: 12}"),
+            "cell.yaml:24:20: scene.bit_depth: expected an integer in [8, 8], got '12'");
+  EXPECT_EQ(scene_errors("{pixel_format: Mono16, bit_depth: 17}"),
+            "cell.yaml:24:42: scene.bit_depth: expected an integer in [9, 16], got '17'");
+  EXPECT_EQ(scene_errors("{signal_e: 3950, full_well_e: 4000}"),
+            "cell.yaml:24:38: scene.full_well_e: must be larger than signal_e + background_e "
+            "(4050.000000 e-), or every target saturates");
+  EXPECT_EQ(scene_errors("{motion: {axis: [0, 0, 0], rotation_deg_per_s: fast}}"),
+            "cell.yaml:24:24: scene.motion.axis: must not be the zero vector (the rotation axis)\n"
+            "cell.yaml:24:55: scene.motion.rotation_deg_per_s: expected a number, got 'fast'");
+  EXPECT_EQ(scene_errors("{motion: {oscillation_mm: [40, 0, 0], spin: 1}}"),
+            "cell.yaml:24:34: scene.motion.oscillation_period_s: required when oscillation_mm is "
+            "not zero\n"
+            "cell.yaml:24:46: scene.motion.spin: unknown key (allowed here: center, axis, "
+            "rotation_deg_per_s, oscillation_mm, oscillation_period_s)");
+  EXPECT_EQ(scene_errors("{motion: {center: [0, 0], oscillation_period_s: 0}}"),
+            "cell.yaml:24:26: scene.motion.center: expected a sequence of 3 numbers, got a "
+            "sequence of 2\n"
+            "cell.yaml:24:56: scene.motion.oscillation_period_s: expected a positive number, got "
+            "'0'");
 }
 
 TEST_F(CellConfigTest, InconsistentSettings) {
