@@ -1,7 +1,13 @@
 // sepadj simulate: writes a simulated network (start values, noisy
-// observations) and, optionally, its truth (core/sim/network_sim.h).
+// observations) and, optionally, its truth (core/sim/network_sim.h); or,
+// with --config and --recording, renders every camera of a cell through
+// the synthetic source into a recording with its ground truth.
 //
 //   sepadj simulate [options] -o NET.json [--truth TRUTH.json]
+//   sepadj simulate --config CELL.yaml --recording DIR --frames N [--rate HZ]
+#include <unistd.h>
+
+#include <chrono>
 #include <cstdio>
 #include <map>
 #include <memory>
@@ -12,6 +18,11 @@
 #include "core/network/validate.h"
 #include "core/sim/network_sim.h"
 #include "daemon/cli/commands.h"
+#include "daemon/config/cell_config.h"
+#include "daemon/config/scene_from_cell.h"
+#include "daemon/config/synthetic_cell.h"
+#include "drivers/player/ground_truth.h"
+#include "drivers/player/recorder.h"
 
 namespace sepadj::cli {
 namespace {
@@ -30,9 +41,160 @@ struct SimulateArgs {
   CLI::Option* position_error = nullptr;
   CLI::Option* angle_error = nullptr;
   double point_error_value = 0, position_error_value = 0, angle_error_value = 0;
+  // Recording mode.
+  std::string config_path;
+  std::string recording_dir;
+  int64_t frames = 0;
+  double rate_hz = 0;
 };
 
+// The calibration snapshot of a recording: the cell's cameras and its
+// control targets (sepadj.network/1, no observations).
+Network CalibrationSnapshot(const config::CellConfig& cell) {
+  Network n;
+  for (const config::CameraConfig& c : cell.cameras) n.cameras.push_back(c.camera);
+  for (const config::ControlTarget& t : cell.control) {
+    Point p;
+    p.id = t.id;
+    p.xyz = t.xyz;
+    p.is_control = true;
+    p.control.xyz = t.xyz;
+    p.control.sigma = t.sigma;
+    n.points.push_back(p);
+  }
+  n.meta = {{"kind", "cell snapshot"}, {"cell", cell.source}, {"system_id", cell.system_id}};
+  return n;
+}
+
+int RunSimulateRecording(const SimulateArgs& args) {
+  if (args.frames <= 0) {
+    std::fprintf(stderr, "sepadj simulate: --frames: give the number of frames per camera (> 0)\n");
+    return 2;
+  }
+  if (args.rate_hz < 0) {
+    std::fprintf(stderr, "sepadj simulate: --rate: must be > 0 Hz\n");
+    return 2;
+  }
+  Result<config::CellConfig> cell = config::LoadCellConfig(args.config_path);
+  if (!cell.ok()) {
+    std::fprintf(stderr, "%s\n", cell.error().message.c_str());
+    return 2;
+  }
+  Result<MovingScene> scene = config::SceneFromCell(*cell);
+  if (!scene.ok()) {
+    std::fprintf(stderr, "sepadj simulate: %s\n", scene.error().message.c_str());
+    return 2;
+  }
+  auto shared_scene = std::make_shared<const MovingScene>(std::move(*scene));
+  config::SyntheticCellOptions cell_options;
+  cell_options.frame_rate_hz = args.rate_hz > 0 ? args.rate_hz
+                               : cell->cameras[0].settings.frame_rate_hz > 0
+                                   ? cell->cameras[0].settings.frame_rate_hz
+                                   : 30.0;
+  cell_options.real_time = false;
+  cell_options.frames = args.frames;
+  cell_options.start_time_ns = drivers::HostNowNs();
+  std::vector<std::unique_ptr<drivers::FrameSource>> sources;
+  for (drivers::SyntheticOptions& o : config::SyntheticCameras(*cell, shared_scene, cell_options)) {
+    Result<std::unique_ptr<drivers::FrameSource>> source =
+        drivers::MakeSyntheticSource(std::move(o));
+    if (!source.ok()) {
+      std::fprintf(stderr, "sepadj simulate: %s\n", source.error().message.c_str());
+      return 2;
+    }
+    if (Status st = (*source)->Open(); !st.ok()) {
+      std::fprintf(stderr, "sepadj simulate: %s\n", st.message().c_str());
+      return 2;
+    }
+    sources.push_back(std::move(*source));
+  }
+  const drivers::GroundTruth truth = drivers::GroundTruthOfScene(
+      *shared_scene, cell_options.frame_rate_hz, static_cast<uint64_t>(args.frames));
+  drivers::Recorder::Options recorder_options;
+  recorder_options.calibration = NetworkToJson(CalibrationSnapshot(*cell));
+  recorder_options.ground_truth = drivers::GroundTruthToJson(truth);
+  auto recorder = drivers::Recorder::Create(args.recording_dir, std::move(recorder_options));
+  if (!recorder.ok()) {
+    std::fprintf(stderr, "sepadj simulate: %s\n", recorder.error().message.c_str());
+    return 2;
+  }
+  std::vector<drivers::FrameSource*> raw;
+  for (std::size_t i = 0; i < sources.size(); ++i) {
+    auto added =
+        (*recorder)->AddCamera(cell->cameras[i].id, sources[i]->spec(), sources[i]->description());
+    if (!added.ok()) {
+      std::fprintf(stderr, "sepadj simulate: %s\n", added.error().message.c_str());
+      return 2;
+    }
+    if (Status st = sources[i]->Start(); !st.ok()) {
+      std::fprintf(stderr, "sepadj simulate: %s\n", st.message().c_str());
+      return 2;
+    }
+    raw.push_back(sources[i].get());
+  }
+  const bool terminal = ::isatty(STDERR_FILENO) != 0;
+  const auto started = drivers::HostClock::now();
+  drivers::RecordOptions options;
+  options.frames_per_camera = static_cast<uint64_t>(args.frames);
+  options.on_event = [terminal](const std::string& event) {
+    std::fprintf(stderr, "%ssepadj simulate: %s\n", terminal ? "\r\033[K" : "", event.c_str());
+  };
+  if (terminal) {
+    options.on_progress = [&](const drivers::RecordProgress& p) {
+      uint64_t done = 0;
+      for (uint64_t f : p.frames) done += f;
+      std::fprintf(stderr, "\r\033[Krendering %llu/%llu frames",
+                   static_cast<unsigned long long>(done),
+                   static_cast<unsigned long long>(args.frames * p.frames.size()));
+      std::fflush(stderr);
+    };
+  }
+  Status recorded = drivers::RecordSources(raw, **recorder, options);
+  if (terminal) std::fprintf(stderr, "\n");
+  std::vector<drivers::SourceStats> stats;
+  for (auto& source : sources) {
+    stats.push_back(source->stats());
+    source->Close();
+  }
+  if (!recorded.ok()) {
+    std::fprintf(stderr, "sepadj simulate: %s\n", recorded.message().c_str());
+    return 1;
+  }
+  if (Status st = (*recorder)->Finish(stats); !st.ok()) {
+    std::fprintf(stderr, "sepadj simulate: %s\n", st.message().c_str());
+    return 1;
+  }
+  const double seconds = std::chrono::duration<double>(drivers::HostClock::now() - started).count();
+  std::printf(
+      "rendered %zu camera(s) x %lld frames at %g Hz (%zu targets), %.1f MB in %.2f s -> %s\n",
+      sources.size(), static_cast<long long>(args.frames), cell_options.frame_rate_hz,
+      shared_scene->size(), static_cast<double>((*recorder)->bytes_written()) * 1e-6, seconds,
+      args.recording_dir.c_str());
+  return 0;
+}
+
 int RunSimulate(SimulateArgs& args) {
+  const bool recording = !args.config_path.empty() || !args.recording_dir.empty();
+  if (recording) {
+    if (args.config_path.empty() || args.recording_dir.empty()) {
+      std::fprintf(stderr,
+                   "sepadj simulate: --config and --recording go together (a cell rendered into a "
+                   "recording)\n");
+      return 2;
+    }
+    if (!args.output_path.empty() || !args.truth_path.empty()) {
+      std::fprintf(stderr,
+                   "sepadj simulate: -o/--truth write a network; not with --config/--recording\n");
+      return 2;
+    }
+    return RunSimulateRecording(args);
+  }
+  if (args.output_path.empty()) {
+    std::fprintf(stderr,
+                 "sepadj simulate: -o NET.json is required (or --config CELL.yaml --recording "
+                 "DIR --frames N)\n");
+    return 2;
+  }
   SimOptions& o = args.options;
   const auto layout = LayoutFromName(args.layout);
   const auto model = ModelFromName(args.model);
@@ -113,9 +275,21 @@ void AddSimulate(CLI::App& app) {
   auto args = std::make_shared<SimulateArgs>();
   SimOptions& o = args->options;
   CLI::App* cmd = app.add_subcommand(
-      "simulate", "Write a simulated network (start values, noisy observations) and its truth");
-  cmd->add_option("-o,--output", args->output_path, "Network file to write (sepadj.network/1)")
-      ->required();
+      "simulate",
+      "Write a simulated network (start values, noisy observations) and its truth; or render a "
+      "cell into a recording with its ground truth (--config, --recording)");
+  cmd->add_option("-o,--output", args->output_path, "Network file to write (sepadj.network/1)");
+  cmd->add_option("--config", args->config_path,
+                  "Cell file: render every camera of the cell, whatever its driver (its "
+                  "calibration and pose are what matter), looking at the cell's control and part "
+                  "targets moving as its scene: section says; needs --recording and --frames");
+  cmd->add_option("--recording", args->recording_dir,
+                  "Recording folder to create (sepadj.recording/1, with calibration snapshot and "
+                  "ground truth; docs/recording-format.md)");
+  cmd->add_option("--frames", args->frames, "Frames per camera (with --recording)");
+  cmd->add_option("--rate", args->rate_hz,
+                  "Frame rate (Hz) of the scene time (with --recording; default: the first "
+                  "camera's frame_rate_hz, else 30); frames are rendered as fast as possible");
   cmd->add_option(
       "--truth", args->truth_path,
       "Truth file to write: true values, exact observations, meta.gross_error_observations");
