@@ -206,6 +206,74 @@ TEST(SyntheticSource, SameFrameSameImage) {
   EXPECT_NE(std::memcmp(x.data(), z.data(), bytes), 0);
 }
 
+// The fast path against the slow obvious reference: without noise, a frame
+// equals the full renderer's (core/sim Render(), rim edges 0.05 px), in
+// 16-bit, to within 0.3% of the peak (measured: 79 DN of ~41000 at this
+// source's 0.25 px rim edges, 3 DN at 0.05: the midpoint rule's O(edge^2)
+// error, spread evenly around each rim), and the centroids of the two
+// frames agree to 0.001 px (measured: 0.0002). A window misplaced by a
+// pixel, a lost target or a wrong gain fails both by far.
+TEST(SyntheticSource, NoiseFreeFrameMatchesTheFullRenderer) {
+  SyntheticOptions o = TestOptions();
+  o.render.format = ::sepadj::PixelFormat::kMono16;
+  o.render.bit_depth = 16;
+  o.render.shot_noise = false;
+  o.render.read_noise_e = 0;
+  o.render.background_gradient_e_per_px = {0.05, -0.02};
+  SyntheticSource source(o);
+  ASSERT_TRUE(source.Open().ok());
+  std::vector<uint16_t> fast(1024 * 768);
+  SyntheticTruth truth;
+  source.RenderFrame(4, reinterpret_cast<std::byte*>(fast.data()), &truth);
+
+  RenderScene scene;
+  for (const SceneTargetState& t : truth.targets) {
+    scene.targets.push_back({t.id, {t.xyz, t.normal, t.diameter}, o.signal_e, std::nullopt});
+  }
+  RenderOptions reference_options = o.render;
+  reference_options.max_edge_px = 0.05;
+  const RenderCamera camera{o.camera.intrinsics, o.camera.cam_from_world, 1024, 768};
+  Result<RenderedScene> reference = Render(camera, scene, reference_options);
+  ASSERT_TRUE(reference.ok()) << reference.error().message;
+  int worst = 0;
+  double peak = 0;
+  for (std::size_t i = 0; i < fast.size(); ++i) {
+    worst = std::max(worst, std::abs(static_cast<int>(fast[i]) - reference->frame.mono16[i]));
+    peak = std::max(peak, static_cast<double>(reference->frame.mono16[i]));
+  }
+  EXPECT_GT(peak, 30000);
+  EXPECT_LE(worst, 0.003 * peak);
+
+  ImageView fast_view;
+  fast_view.data = reinterpret_cast<const std::byte*>(fast.data());
+  fast_view.width = 1024;
+  fast_view.height = 768;
+  fast_view.stride_bytes = 2048;
+  fast_view.format = ::sepadj::PixelFormat::kMono16;
+  fast_view.bit_depth = 16;
+  Result<CentroidDetector> a = CentroidDetector::Create(DetectorOptions(), 1024, 768);
+  Result<CentroidDetector> b = CentroidDetector::Create(DetectorOptions(), 1024, 768);
+  ASSERT_TRUE(a.ok() && b.ok());
+  ASSERT_TRUE(a->Detect(fast_view).ok());
+  ASSERT_TRUE(b->Detect(reference->frame.view()).ok());
+  ASSERT_EQ(a->detections().size(), 100u);
+  ASSERT_EQ(b->detections().size(), 100u);
+  for (const Detection& da : a->detections()) {
+    double nearest = 1e9;
+    for (const Detection& db : b->detections()) nearest = std::min(nearest, (da.uv - db.uv).norm());
+    EXPECT_LT(nearest, 0.001) << "at " << da.uv.transpose();
+  }
+  // And the truth is the renderer's.
+  ASSERT_EQ(truth.images.size(), reference->truth.size());
+  for (std::size_t i = 0; i < truth.images.size(); ++i) {
+    EXPECT_EQ(truth.images[i].rendered, reference->truth[i].visible);
+    EXPECT_LT(
+        (truth.images[i].projected_center_px - reference->truth[i].projected_center_px).norm(),
+        1e-9);
+    EXPECT_NEAR(truth.images[i].diameter_px, reference->truth[i].diameter_px, 0.01);
+  }
+}
+
 // The detector finds every rendered target within 0.1 px of the projection
 // of its centre, and nothing else; Mono8 and 12-bit Mono16.
 TEST(SyntheticSource, DetectorFindsEveryTargetAtItsProjection) {
