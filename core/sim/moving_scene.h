@@ -73,7 +73,7 @@ class MovingScene {
   std::size_t size() const noexcept { return targets_.size(); }
 
  private:
-  MovingScene(std::vector<MovingTarget> targets, PartMotion motion)
+  MovingScene(std::vector<MovingTarget> targets, const PartMotion& motion)
       : targets_(std::move(targets)), motion_(motion) {}
 
   std::vector<MovingTarget> targets_;

@@ -145,7 +145,7 @@ int RunSimulateRecording(const SimulateArgs& args) {
       for (uint64_t f : p.frames) done += f;
       std::fprintf(stderr, "\r\033[Krendering %llu/%llu frames",
                    static_cast<unsigned long long>(done),
-                   static_cast<unsigned long long>(args.frames * p.frames.size()));
+                   static_cast<unsigned long long>(args.frames) * p.frames.size());
       std::fflush(stderr);
     };
   }

@@ -72,7 +72,9 @@ struct DriverSettings {
   int packet_delay_ns = 0;
   std::string socket_buffer = "auto";  // auto | fixed
   uint64_t seed = 1;                   // synthetic
-  double noise_px = 0.02;              // synthetic: centroid noise, px
+  double noise_px = 0.02;              // synthetic: centroid noise of the network-based
+                                       // frame pipeline, px (the rendered source takes
+                                       // its noise from scene:)
 };
 
 struct CameraConfig {

@@ -4,9 +4,9 @@
 
 namespace sepadj::config {
 
-std::vector<drivers::SyntheticOptions> SyntheticCameras(const CellConfig& cell,
-                                                        std::shared_ptr<const MovingScene> scene,
-                                                        const SyntheticCellOptions& options) {
+std::vector<drivers::SyntheticOptions> SyntheticCameras(
+    const CellConfig& cell, const std::shared_ptr<const MovingScene>& scene,
+    const SyntheticCellOptions& options) {
   std::vector<drivers::SyntheticOptions> out;
   for (std::size_t i = 0; i < cell.cameras.size(); ++i) {
     const CameraConfig& c = cell.cameras[i];

@@ -31,8 +31,8 @@ struct SyntheticCellOptions {
   int64_t start_time_ns = 0;  // common timestamp of frame 0; 0: each source's Start()
 };
 
-std::vector<drivers::SyntheticOptions> SyntheticCameras(const CellConfig& cell,
-                                                        std::shared_ptr<const MovingScene> scene,
-                                                        const SyntheticCellOptions& options);
+std::vector<drivers::SyntheticOptions> SyntheticCameras(
+    const CellConfig& cell, const std::shared_ptr<const MovingScene>& scene,
+    const SyntheticCellOptions& options);
 
 }  // namespace sepadj::config
