@@ -167,18 +167,37 @@ FrameResult SyntheticSource::NextImpl(Deadline deadline) noexcept {
         SourceErrorKind::kEndOfStream,
         spec() + ": end of stream after " + std::to_string(options_.frames) + " frames");
   }
-  const int64_t due_ns = TimestampNs(next_frame_);
   if (options_.real_time) {
+    // A free-running camera keeps at most buffer_count frames for a slow
+    // consumer; older ones are lost (a gap in the sequence).
+    const int64_t now_ns = HostNowNs();
+    if (now_ns > start_ns_) {
+      const auto newest = static_cast<int64_t>(static_cast<double>(now_ns - start_ns_) * 1e-9 *
+                                               options_.frame_rate_hz);
+      const int64_t oldest_kept = newest - options_.buffer_count + 1;
+      if (next_frame_ < oldest_kept) {
+        stats_.frames_lost += static_cast<uint64_t>(oldest_kept - next_frame_);
+        next_frame_ = oldest_kept;
+      }
+    }
+    if (options_.frames > 0 && next_frame_ >= options_.frames) {
+      return FrameResult(
+          SourceErrorKind::kEndOfStream,
+          spec() + ": end of stream after " + std::to_string(options_.frames) + " frames");
+    }
+    const int64_t due_ns = TimestampNs(next_frame_);
     if (due_ns > ToHostNs(deadline)) {
       std::this_thread::sleep_until(deadline);
-      ++stats_.timeouts;
       return FrameResult(SourceErrorKind::kTimeout);
     }
     std::this_thread::sleep_until(Deadline(std::chrono::nanoseconds(due_ns)));
   }
+  const int64_t due_ns = TimestampNs(next_frame_);
   Frame frame = pool_->Acquire();
   if (!frame.valid()) {
+    // The frame is lost, as a camera with no free buffer loses it.
     ++stats_.frames_lost;
+    ++next_frame_;
     return FrameResult(SourceErrorKind::kWrongState,
                        spec() + ": all " + std::to_string(pool_->count()) +
                            " frame buffers are held by the consumer; release frames");

@@ -8,9 +8,12 @@
 // created with the same start time and rate deliver equal sequences and
 // timestamps for the same instant (the daemon shares one start time).
 // real_time paces Next() at the rate (frame k is due at its timestamp; a
-// deadline before that is a kTimeout); otherwise frames come as fast as
-// they are rendered. After `frames` frames (0: never) Next() returns
-// kEndOfStream.
+// deadline before that is a kTimeout) like a free-running camera: a
+// consumer that falls more than buffer_count frames behind loses the
+// older frames (counted in frames_lost, a gap in the sequence); otherwise
+// frames come as fast as they are rendered. A frame for which the pool has
+// no free buffer (the consumer holds them all) is lost too. After `frames`
+// frames (0: never) Next() returns kEndOfStream.
 //
 // Image formation is that of core/sim/target_renderer.h (Green's-theorem
 // pixel integral of the blurred disc image through the full camera model,

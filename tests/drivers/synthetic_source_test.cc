@@ -180,6 +180,41 @@ TEST(SyntheticSource, RealTimePacesAndTimesOut) {
   ASSERT_TRUE(f.ok());
   EXPECT_GE(HostNowNs(), o.start_time_ns);
   EXPECT_EQ(f.frame().sequence, 0u);  // the timeout did not skip a frame
+  EXPECT_EQ(source->stats().timeouts, 1u);
+}
+
+// A consumer far behind a real-time camera gets the newest buffer_count
+// frames; the older ones are lost, as with a free-running camera. So is a
+// frame for which every buffer is held.
+TEST(SyntheticSource, SlowConsumerLosesOldFrames) {
+  SyntheticOptions o = TestOptions();
+  o.real_time = true;
+  o.buffer_count = 4;
+  o.start_time_ns = HostNowNs() - 1'000'000'000;  // 50 frames are due
+  auto source = Streaming(o);
+  FrameResult f = source->Next(DeadlineIn(seconds(5)));
+  ASSERT_TRUE(f.ok());
+  EXPECT_GE(f.frame().sequence, 47u);
+  EXPECT_LE(f.frame().sequence, 60u);
+  EXPECT_EQ(source->stats().frames_lost, f.frame().sequence);
+  EXPECT_EQ(f.frame().timestamp_ns,
+            o.start_time_ns + static_cast<int64_t>(f.frame().sequence) * 20'000'000);
+
+  SyntheticOptions fast = TestOptions();
+  fast.buffer_count = 2;
+  auto held = Streaming(fast);
+  FrameResult a = held->Next(DeadlineIn(seconds(5)));
+  FrameResult b = held->Next(DeadlineIn(seconds(5)));
+  ASSERT_TRUE(a.ok() && b.ok());
+  FrameResult none = held->Next(DeadlineIn(seconds(5)));
+  EXPECT_EQ(none.kind(), SourceErrorKind::kWrongState);
+  EXPECT_EQ(none.message(),
+            "synthetic:cam0: all 2 frame buffers are held by the consumer; release frames");
+  a.frame().Release();
+  FrameResult c = held->Next(DeadlineIn(seconds(5)));
+  ASSERT_TRUE(c.ok());
+  EXPECT_EQ(c.frame().sequence, 3u);  // frame 2 was lost
+  EXPECT_EQ(held->stats().frames_lost, 1u);
 }
 
 TEST(SyntheticSource, SteadyStreamingAllocatesNothing) {
