@@ -195,7 +195,8 @@ TEST(SyntheticSource, SlowConsumerLosesOldFrames) {
   FrameResult f = source->Next(DeadlineIn(seconds(5)));
   ASSERT_TRUE(f.ok());
   EXPECT_GE(f.frame().sequence, 47u);
-  EXPECT_LE(f.frame().sequence, 60u);
+  EXPECT_LE(f.frame().sequence,
+            static_cast<uint64_t>((HostNowNs() - o.start_time_ns) / 20'000'000));  // due by now
   EXPECT_EQ(source->stats().frames_lost, f.frame().sequence);
   EXPECT_EQ(f.frame().timestamp_ns,
             o.start_time_ns + static_cast<int64_t>(f.frame().sequence) * 20'000'000);
