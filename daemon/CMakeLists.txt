@@ -13,10 +13,8 @@ file(GLOB SEPADJ_DAEMON_SOURCES CONFIGURE_DEPENDS
      ${CMAKE_CURRENT_SOURCE_DIR}/service/*.cc)
 add_library(sepadj_daemon STATIC ${SEPADJ_DAEMON_SOURCES})
 target_include_directories(sepadj_daemon PUBLIC ${PROJECT_SOURCE_DIR})
-# The daemon drives frame sources (config/synthetic_cell.cc builds
-# synthetic ones from the cell file), so it links the drivers.
-target_link_libraries(sepadj_daemon PUBLIC sepadj_core sepadj_drivers sepadj_idl yaml-cpp
-                      CycloneDDS::ddsc PkgConfig::SYSTEMD Threads::Threads)
+target_link_libraries(sepadj_daemon PUBLIC sepadj_core sepadj_drivers sepadj_idl yaml-cpp CycloneDDS::ddsc
+                      PkgConfig::SYSTEMD Threads::Threads)
 
 file(GLOB SEPADJ_CLI_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/cli/*.cc)
 add_executable(sepadj ${SEPADJ_CLI_SOURCES})
