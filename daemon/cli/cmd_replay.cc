@@ -10,7 +10,10 @@
 // --publish also sends them over DDS with the cell's settings.
 //
 // Progress on a terminal (stderr). At the end a summary: frame sets
-// (complete, partial, dropped), per-stage latency (median, p99, max),
+// (complete, partial, dropped), per-stage latency (median, p99, max: sync
+// is the time a set's first frame waited for the rest and for the
+// pipeline — at --pace max it is the backlog; process is the pipeline
+// itself, centroiding to output),
 // sigma0, and, when the recording has ground truth, the 3D error of every
 // measured target (RMS and max, and normalised by its reported standard
 // deviations). --json prints the summary as one JSON object instead.
@@ -37,6 +40,7 @@
 #include "daemon/output/output_queue.h"
 #include "daemon/output/results_file.h"
 #include "daemon/service/cell_runner.h"
+#include "drivers/player/ground_truth.h"
 #include "drivers/player/recording_info.h"
 
 namespace sepadj::cli {
@@ -220,9 +224,11 @@ int RunReplay(const ReplayArgs& args) {
   const SyncStats sync = runner.sync_stats();
   const std::vector<SummarySink::Frame> frames = summary.Take();
 
-  std::vector<double> centroid, correspond, adjust, total, sigma0;
+  std::vector<double> sync_wait, centroid, correspond, adjust, process, total, sigma0;
   int not_converged = 0, camera_missing = 0, degenerate = 0;
   for (const SummarySink::Frame& f : frames) {
+    sync_wait.push_back(f.latency.sync);
+    process.push_back(f.latency.total - f.latency.sync);
     centroid.push_back(f.latency.centroid);
     correspond.push_back(f.latency.correspond);
     adjust.push_back(f.latency.adjust);
@@ -242,13 +248,49 @@ int RunReplay(const ReplayArgs& args) {
   j["camera_missing"] = camera_missing;
   j["degenerate"] = degenerate;
   j["wall_s"] = wall_s;
-  j["latency_us"] = {{"centroid", Json(Of(centroid))},
-                     {"correspond", Json(Of(correspond))},
-                     {"adjust", Json(Of(adjust))},
-                     {"total", Json(Of(total))}};
+  j["latency_us"] = {{"sync", Json(Of(sync_wait))},        {"centroid", Json(Of(centroid))},
+                     {"correspond", Json(Of(correspond))}, {"adjust", Json(Of(adjust))},
+                     {"process", Json(Of(process))},       {"total", Json(Of(total))}};
   j["sigma0_median"] = Of(sigma0).median;
   const output::OutputCounters c = queue.counters();
   j["write_failures"] = c.write_failures;
+
+  // Accuracy against the ground truth of a synthetic recording.
+  Result<drivers::GroundTruth> truth = drivers::ReadGroundTruth(args.recording);
+  if (truth.ok()) {
+    double sum_sq = 0, worst = 0, chi2 = 0;
+    int64_t points = 0, coordinates = 0, beyond3 = 0, unmatched_frames = 0;
+    for (const SummarySink::Frame& f : frames) {
+      const drivers::GroundTruthFrame* gt = truth->FindSequence(f.sequence);
+      if (gt == nullptr) {
+        ++unmatched_frames;
+        continue;
+      }
+      for (const SummarySink::Target& t : f.targets) {
+        const drivers::GroundTruthPoint* p = gt->Find(t.id);
+        if (p == nullptr) continue;
+        const Eigen::Vector3d e = t.xyz - p->xyz;
+        sum_sq += e.squaredNorm();
+        worst = std::max(worst, e.norm());
+        ++points;
+        for (int a = 0; a < 3; ++a) {
+          const double sigma = std::sqrt(t.covariance(a, a));
+          if (!(sigma > 0)) continue;
+          const double z = e[a] / sigma;
+          chi2 += z * z;
+          beyond3 += std::abs(z) > 3 ? 1 : 0;
+          ++coordinates;
+        }
+      }
+    }
+    j["truth"] = {{"points", points},
+                  {"rms_3d", points > 0 ? std::sqrt(sum_sq / points) : 0.0},
+                  {"max_3d", worst},
+                  {"normalised_rms", coordinates > 0 ? std::sqrt(chi2 / coordinates) : 0.0},
+                  {"beyond_3_sigma", beyond3},
+                  {"coordinates", coordinates},
+                  {"frames_without_truth", unmatched_frames}};
+  }
 
   if (args.json) {
     std::printf("%s\n", j.dump().c_str());
@@ -262,12 +304,25 @@ int RunReplay(const ReplayArgs& args) {
     std::printf("  not converged %d, camera missing %d, degenerate %d\n", not_converged,
                 camera_missing, degenerate);
     std::printf("  latency us        median      p99      max\n");
-    for (const char* stage : {"centroid", "correspond", "adjust", "total"}) {
+    for (const char* stage : {"sync", "centroid", "correspond", "adjust", "process", "total"}) {
       const nlohmann::json& q = j["latency_us"][stage];
       std::printf("  %-12s %10.1f %8.1f %8.1f\n", stage, q["median"].get<double>(),
                   q["p99"].get<double>(), q["max"].get<double>());
     }
     std::printf("  sigma0 (median) %.3f\n", j["sigma0_median"].get<double>());
+    if (j.contains("truth")) {
+      const nlohmann::json& t = j["truth"];
+      std::printf(
+          "  against the ground truth: %lld measured points, 3D error RMS %.4f, max %.4f (cell "
+          "unit);\n  error / reported sigma: RMS %.2f per coordinate, %lld of %lld beyond 3 "
+          "sigma\n",
+          static_cast<long long>(t["points"].get<int64_t>()), t["rms_3d"].get<double>(),
+          t["max_3d"].get<double>(), t["normalised_rms"].get<double>(),
+          static_cast<long long>(t["beyond_3_sigma"].get<int64_t>()),
+          static_cast<long long>(t["coordinates"].get<int64_t>()));
+    } else {
+      std::printf("  no ground truth in this recording: accuracy not scored\n");
+    }
   }
   return c.write_failures > 0 ? 1 : 0;
 }

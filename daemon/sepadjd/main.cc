@@ -2,13 +2,16 @@
 //
 //   sepadjd --check-config FILE     validate a cell file, print every problem, exit
 //   sepadjd [--config FILE]         run (default /etc/sepadj/sepadj.yaml)
+//       [--recording DIR]
 //       [--network-source NET.json [--frames N] [--rate-hz R] [--noise-px S]]
 //
 // It measures the cell of the configuration: a frame source per camera
 // (the configured driver: aravis, libcamera, player, synthetic), frame-set
 // sync, centroiding, correspondence, the separate adjustment, published
-// (service/cell_runner.h). When every source has ended (a recording played
-// once) it stops as on SIGTERM. --network-source is a bridge instead
+// (service/cell_runner.h). --recording DIR plays every camera from the
+// recording's camera of the same id instead, at the recorded pace (the
+// demo; validation runs `sepadj replay`). When every source has ended (a
+// recording played once) it stops as on SIGTERM. --network-source is a bridge instead
 // (service/network_frame_pipeline.h): each frame set is a network file's
 // observations solved with the cell's solver settings, warm-started, and
 // published like a camera frame set.
@@ -59,6 +62,7 @@ struct Args {
   std::string config_path = "/etc/sepadj/sepadj.yaml";
   std::string check_path;
   std::string network_source;
+  std::string recording;
   uint64_t frames = 0;  // 0: until stopped
   double rate_hz = 30;
   double noise_px = 0;
@@ -141,8 +145,10 @@ int Run(const Args& args) {
     max_targets = bridge->network().points.size();
     camera_ids = bridge->CameraIds();
   } else {
+    service::RunnerOptions runner_options;
+    runner_options.replay_recording = args.recording;
     Result<std::unique_ptr<service::CellRunner>> created =
-        service::CellRunner::Create(cell, service::RunnerOptions{});
+        service::CellRunner::Create(cell, runner_options);
     if (!created.ok()) {
       std::fprintf(stderr, "%s\n", created.error().message.c_str());
       notifier.SetStatus(created.error().message);
@@ -351,6 +357,9 @@ int main(int argc, char** argv) {
   sepadj::Args args;
   app.add_option("--config", args.config_path, "cell file")->capture_default_str();
   app.add_option("--check-config", args.check_path, "validate FILE and exit");
+  app.add_option("--recording", args.recording,
+                 "play every camera from this recording (camera of the same id)")
+      ->check(CLI::ExistingDirectory);
   app.add_option("--network-source", args.network_source,
                  "bridge: solve this network file as every frame set")
       ->check(CLI::ExistingFile);

@@ -4,12 +4,16 @@
 
 #include <chrono>
 #include <cmath>
+#include <limits>
 
+#include "daemon/config/scene_from_cell.h"
+#include "daemon/config/synthetic_cell.h"
 #include "daemon/service/network_frame_pipeline.h"
 #include "drivers/aravis/aravis_source.h"
 #include "drivers/host_clock.h"
 #include "drivers/libcamera/libcamera_source.h"
 #include "drivers/player/player_source.h"
+#include "drivers/synthetic/synthetic_source.h"
 
 namespace sepadj::service {
 namespace {
@@ -53,7 +57,10 @@ Result<drivers::CameraSettings> AravisSettings(const config::DriverSettings& s) 
   return c;
 }
 
-Result<SourceSpec> MakeSource(const config::CameraConfig& camera, const RunnerOptions& options) {
+// `synthetic`: the cell's synthetic cameras (SyntheticCameras), sharing
+// one scene and start time; empty when the cell has none.
+Result<SourceSpec> MakeSource(const config::CameraConfig& camera, const RunnerOptions& options,
+                              std::vector<drivers::SyntheticOptions>* synthetic, size_t index) {
   SourceSpec spec;
   const config::DriverSettings& s = camera.settings;
   if (!options.replay_recording.empty() || camera.driver == config::Driver::kPlayer) {
@@ -65,6 +72,7 @@ Result<SourceSpec> MakeSource(const config::CameraConfig& camera, const RunnerOp
                  ? drivers::PlayerOptions::Pace::kFast
                  : drivers::PlayerOptions::Pace::kRecorded;
     p.loop = !replay && s.loop;
+    p.buffer_count = options.buffer_count;
     if (Status st = p.Validate(); !st.ok()) return Error{st.message()};
     spec.source = std::make_unique<drivers::PlayerSource>(p);
     spec.recorded_time = true;
@@ -80,6 +88,7 @@ Result<SourceSpec> MakeSource(const config::CameraConfig& camera, const RunnerOp
       Result<drivers::CameraSettings> settings = AravisSettings(s);
       if (!settings.ok()) return settings.error();
       spec.settings = *settings;
+      spec.settings->buffer_count = options.buffer_count;
       return spec;
     }
     case config::Driver::kLibcamera: {
@@ -91,11 +100,19 @@ Result<SourceSpec> MakeSource(const config::CameraConfig& camera, const RunnerOp
       if (s.exposure_us > 0) c.exposure_us = s.exposure_us;
       if (s.gain_db > 0) c.gain_db = s.gain_db;
       if (s.frame_rate_hz > 0) c.frame_rate_hz = s.frame_rate_hz;
+      c.buffer_count = options.buffer_count;
       spec.settings = c;
       return spec;
     }
-    case config::Driver::kSynthetic:
-      return Error{"the synthetic driver is not in this build yet"};
+    case config::Driver::kSynthetic: {
+      drivers::SyntheticOptions so = std::move((*synthetic)[index]);
+      so.buffer_count = options.buffer_count;
+      Result<std::unique_ptr<drivers::FrameSource>> src =
+          drivers::MakeSyntheticSource(std::move(so));
+      if (!src.ok()) return src.error();
+      spec.source = std::move(src.value());
+      return spec;
+    }
     case config::Driver::kPlayer:
       break;
   }
@@ -154,7 +171,10 @@ Result<PipelineOptions> PipelineOptionsFromCell(const config::CellConfig& cell) 
 std::vector<CellTarget> TargetsFromCell(const config::CellConfig& cell) {
   std::vector<CellTarget> targets;
   for (const config::ControlTarget& c : cell.control) {
-    targets.push_back({c.id, c.xyz, true, c.sigma});
+    targets.push_back({c.id, c.xyz, true, c.sigma, cell.control_diameter});
+  }
+  for (const config::PartTarget& t : cell.targets) {
+    targets.push_back({t.id, t.xyz, false, Eigen::Vector3d::Zero(), cell.targets_diameter});
   }
   return targets;
 }
@@ -201,15 +221,43 @@ Result<std::unique_ptr<CellRunner>> CellRunner::Create(const config::CellConfig&
   sync.max_wait_ns = static_cast<int64_t>(cell.sync.max_wait_ms * 1e6);
   sync.partial = cell.sync.incomplete == "partial";
   sync.min_cameras = std::min<int>(cell.sync.min_cameras, static_cast<int>(cell.cameras.size()));
+  if (options.lossless) {
+    // Replay: a set waits until each of its missing cameras has moved on
+    // or ended, however long the pipeline takes (no wall-clock wait).
+    sync.max_wait_ns = std::numeric_limits<int64_t>::max() / 4;
+  }
   Result<FrameSetSync> s = FrameSetSync::Create(sync, static_cast<int>(cell.cameras.size()));
   if (!s.ok()) return Error{cell.source + ": " + s.error().message};
   r->sync_.emplace(std::move(s.value()));
   r->set_ = r->sync_->MakeFrameSet();
   r->images_.resize(cell.cameras.size());
   r->slots_per_camera_ = kRingFrames + sync.max_pending + 2;
+  // Lossless: a camera ahead of the others may hold at most max_pending
+  // frames in the sync (one per pending set), so no set is ever evicted;
+  // its ring then fills and its thread waits.
+  r->max_held_ = options.lossless ? sync.max_pending : r->slots_per_camera_;
 
+  // Synthetic cameras render one scene with one clock.
+  std::vector<drivers::SyntheticOptions> synthetic;
+  bool any_synthetic = false;
   for (const config::CameraConfig& c : cell.cameras) {
-    Result<SourceSpec> spec = MakeSource(c, options);
+    any_synthetic = any_synthetic || c.driver == config::Driver::kSynthetic;
+  }
+  if (any_synthetic && options.replay_recording.empty()) {
+    Result<MovingScene> scene = config::SceneFromCell(cell);
+    if (!scene.ok()) return Error{cell.source + ": " + scene.error().message};
+    config::SyntheticCellOptions so;
+    so.start_time_ns = SteadyNs() + 200'000'000;  // after the sources have started
+    synthetic = config::SyntheticCameras(
+        cell, std::make_shared<const MovingScene>(std::move(scene.value())), so);
+  }
+  // Every frame the pipeline side may hold (ring, sync, the set being
+  // processed) plus the one being filled: the source's pool never runs dry.
+  RunnerOptions source_options = options;
+  source_options.buffer_count = r->slots_per_camera_ + 2;
+  for (size_t index = 0; index < cell.cameras.size(); ++index) {
+    const config::CameraConfig& c = cell.cameras[index];
+    Result<SourceSpec> spec = MakeSource(c, source_options, &synthetic, index);
     if (!spec.ok()) return Error{"camera " + c.id + ": " + spec.error().message};
     auto cam = std::make_unique<Camera>();
     cam->id = c.id;
@@ -391,11 +439,9 @@ void CellRunner::ProcessSet(const FrameSet& set, int64_t now_ns) noexcept {
     image.timestamp_ns = f.timestamp_ns;
   }
   // Capture time on CLOCK_REALTIME: live host timestamps are mapped;
-  // recorded ones belong to another run, so their arrival time stands in.
-  const int64_t realtime = RealtimeNs();
-  const int64_t steady = SteadyNs();
+  // recorded ones are the recording host's clock and stay as recorded.
   const int64_t capture =
-      recorded_time ? realtime - (steady - first_arrival) : realtime - (steady - set.timestamp_ns);
+      recorded_time ? set.timestamp_ns : RealtimeNs() - (SteadyNs() - set.timestamp_ns);
   const float sync_us = static_cast<float>((now_ns - first_arrival) / 1e3);
   const output::FrameOutput& out = pipeline_->Process(images_, set.sequence, capture, sync_us);
   if (on_frame_) on_frame_(out);
@@ -431,7 +477,8 @@ void CellRunner::PipelineLoop() noexcept {
     int64_t now = SteadyNs();
     for (size_t j = 0; j < cameras_.size(); ++j) {
       Camera& cam = *cameras_[j];
-      while (!cam.free_slots.empty() && cam.to_pipeline.Pop(&frame)) {
+      while (static_cast<int>(cam.free_slots.size()) > slots_per_camera_ - max_held_ &&
+             cam.to_pipeline.Pop(&frame)) {
         got = true;
         const int slot = cam.free_slots.back();
         cam.free_slots.pop_back();

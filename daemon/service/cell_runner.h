@@ -26,6 +26,11 @@
 // When every source has ended (a recording played once), the sets still
 // pending are flushed and finished() becomes true.
 //
+// Capture times: live sources' host timestamps mapped to CLOCK_REALTIME;
+// a recording's as recorded (the recording host's CLOCK_MONOTONIC).
+// Synthetic cameras render the cell's one scene (SceneFromCell) from a
+// common start time, so their frames share sequence numbers.
+//
 // Start-up (Create, Start) allocates; the frame path on all threads does
 // not (rings, sync, pipeline and output are sized at start-up), except for
 // the error messages of failed frames, which are rate-limited in the log.
@@ -58,7 +63,8 @@ struct RunnerOptions {
   bool max_pace = false;  // players: as fast as the pipeline takes frames
   bool lossless = false;  // wait instead of dropping frames (replay)
   double camera_timeout_s = 2.0;
-  int threads = 2;  // centroiding threads
+  int threads = 2;        // centroiding threads
+  int buffer_count = 16;  // set by the runner: frames in each source's pool
 };
 
 // The pipeline's settings from the cell file. Errors name the key.
@@ -129,6 +135,7 @@ class CellRunner {
   std::vector<CameraImage> images_;
   FrameCallback on_frame_;
   int slots_per_camera_ = 0;
+  int max_held_ = 0;  // frames of one camera the pipeline thread may hold
 
   std::atomic<bool> stop_pipeline_{false}, stop_cameras_{false};
   std::atomic<bool> finished_{false};
