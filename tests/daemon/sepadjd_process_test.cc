@@ -18,7 +18,9 @@
 #include <nlohmann/json.hpp>
 #include <optional>
 #include <sstream>
+#include <thread>
 
+#include "drivers/player/ground_truth.h"
 #include "tests/support/process.h"
 #include "tests/support/rendered_recording.h"
 
@@ -370,6 +372,99 @@ TEST_F(SepadjdTest, CameraThatStopsIsReportedLostOthersMeasureItComesBack) {
   // The other cameras go on measuring (the centroiding's symmetry test
   // may cost a target one of its three rays now and then).
   EXPECT_GE(measured, targets * 97 / 100) << measured << " of " << targets;
+}
+
+TEST_F(SepadjdTest, DemoCellOverDdsAgreesWithResultsAndGroundTruth) {
+  // The demo cell rendered into a recording (sepadj simulate), measured by
+  // sepadjd playing it at the recorded pace, received over loopback DDS by
+  // `sepadj listen` and by the Python cyclonedds subscriber.
+  const fs::path rec = dir_ / "rec", cell = dir_ / "cell.yaml", results = dir_ / "r.jsonl";
+  std::ofstream(cell) << CellYaml(results, 30);
+  {
+    ChildProcess sim({SEPADJ_CLI, "simulate", "--config", cell.string(), "--recording",
+                      rec.string(), "--frames", "75"},
+                     true);
+    const std::string out = sim.ReadAll();
+    ASSERT_EQ(sim.Wait(), 0) << out;
+  }
+  ::setenv("CYCLONEDDS_URI",
+           ("file://" + std::string(SEPADJ_SOURCE_DIR) + "/config/cyclonedds-loopback.xml").c_str(),
+           1);
+  ChildProcess listen({SEPADJ_CLI, "listen", "--domain", "86", "--prefix", "sepadj_", "--format",
+                       "jsonl", "--count", "10", "--timeout", "60"});
+  const bool have_python = ::access(SEPADJ_VENV_PYTHON, X_OK) == 0;
+  std::unique_ptr<ChildProcess> python;
+  if (have_python) {
+    python = std::make_unique<ChildProcess>(std::vector<std::string>{
+        SEPADJ_VENV_PYTHON, SEPADJ_SOURCE_DIR "/tools/python/subscribe_targets.py", "--domain",
+        "86", "--prefix", "sepadj_", "--count", "10", "--timeout", "60"});
+  }
+  std::this_thread::sleep_for(std::chrono::milliseconds(500));  // let them join first
+  ChildProcess daemon({SEPADJD, "--config", cell.string(), "--recording", rec.string()},
+                      /*capture_stderr=*/true);
+  std::vector<std::string> heard = SplitLines(listen.ReadAll());
+  EXPECT_EQ(listen.Wait(), 0);
+  std::vector<std::string> heard_python;
+  if (python) {
+    heard_python = SplitLines(python->ReadAll());
+    EXPECT_EQ(python->Wait(), 0);
+  }
+  const std::string log = daemon.ReadAll();
+  ASSERT_EQ(daemon.Wait(), 0) << log;
+
+  // The results file: every recorded frame set, scored against the truth.
+  auto truth = drivers::ReadGroundTruth(rec.string());
+  ASSERT_TRUE(truth.ok()) << truth.error().message;
+  std::map<uint64_t, nlohmann::json> by_sequence;
+  int coordinates = 0, beyond3 = 0, part_measured = 0;
+  double worst_sigmas = 0;
+  for (const std::string& line : SplitLines(ReadFile(results))) {
+    nlohmann::json j = nlohmann::json::parse(line);
+    const uint64_t seq = j.at("sequence").get<uint64_t>();
+    const drivers::GroundTruthFrame* gt = truth->FindSequence(seq);
+    ASSERT_NE(gt, nullptr) << seq;
+    for (const nlohmann::json& t : j.at("targets")) {
+      const uint32_t flags = t.at("flags").get<uint32_t>();
+      if (!(flags & 0x1)) continue;  // not measured
+      if (!(flags & 0x10)) ++part_measured;
+      const auto xyz = t.at("xyz").get<std::vector<double>>();
+      const auto cov = t.at("covariance").get<std::vector<double>>();
+      const drivers::GroundTruthPoint* p = gt->Find(t.at("id").get<int64_t>());
+      ASSERT_NE(p, nullptr);
+      for (int a = 0; a < 3; ++a) {
+        const double z = (xyz[a] - p->xyz[a]) / std::sqrt(cov[4 * a]);
+        worst_sigmas = std::max(worst_sigmas, std::abs(z));
+        beyond3 += std::abs(z) > 3 ? 1 : 0;
+        ++coordinates;
+      }
+    }
+    j.erase("publication_time_ns");
+    by_sequence[seq] = j;
+  }
+  EXPECT_EQ(by_sequence.size(), 75u);
+  EXPECT_GE(part_measured, 75 * 24 * 98 / 100);  // the part's 24 targets, every frame set
+  std::printf("%d coordinates, %d beyond 3 sigma, worst %.2f sigma\n", coordinates, beyond3,
+              worst_sigmas);
+  // The reported precision is honest: 0.27 % beyond 3 sigma for a normal
+  // error; the block covariance is somewhat optimistic (no camera
+  // correlation), so up to 2 %, and nothing beyond 5 sigma.
+  EXPECT_LE(beyond3, coordinates * 2 / 100);
+  EXPECT_LT(worst_sigmas, 5.0);
+
+  // What DDS delivered is the results file, field for field.
+  ASSERT_EQ(heard.size(), 10u);
+  for (const std::vector<std::string>* lines : {&heard, &heard_python}) {
+    for (const std::string& line : *lines) {
+      nlohmann::json j = nlohmann::json::parse(line);
+      j.erase("publication_time_ns");
+      const uint64_t seq = j.at("sequence").get<uint64_t>();
+      ASSERT_EQ(by_sequence.count(seq), 1u) << seq;
+      EXPECT_EQ(j, by_sequence[seq]) << "sequence " << seq;
+    }
+  }
+  if (have_python) {
+    EXPECT_EQ(heard_python.size(), 10u);
+  }
 }
 
 }  // namespace
