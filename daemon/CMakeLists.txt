@@ -22,6 +22,11 @@ target_link_libraries(sepadj PRIVATE sepadj_daemon sepadj_drivers CLI11::CLI11 o
 
 add_executable(sepadjd ${CMAKE_CURRENT_SOURCE_DIR}/sepadjd/main.cc)
 target_link_libraries(sepadjd PRIVATE sepadj_daemon CLI11::CLI11)
+if(SEPADJ_SANITIZE)
+  # Command-line parsing and printing: -Og halves their compile time under
+  # the sanitizers; the libraries they call keep the preset's optimisation.
+  target_compile_options(sepadj PRIVATE -Og)
+endif()
 
 include(GNUInstallDirs)
 install(TARGETS sepadj RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})

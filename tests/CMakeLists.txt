@@ -12,6 +12,12 @@ file(GLOB_RECURSE SEPADJ_TEST_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_D
 foreach(src ${SEPADJ_TEST_SOURCES})
   get_filename_component(name ${src} NAME_WE)
   add_executable(${name} ${src})
+  if(SEPADJ_SANITIZE)
+    # The code under test (the libraries) keeps the preset's optimisation;
+    # the test programs themselves, set-up and checks, are built at -Og,
+    # which halves their compile time under the sanitizers (CI time).
+    target_compile_options(${name} PRIVATE -Og)
+  endif()
   set(properties TIMEOUT 600)
   if(src MATCHES "/tests/daemon/")
     target_link_libraries(${name} PRIVATE sepadj_daemon GTest::gtest GTest::gtest_main)

@@ -78,10 +78,10 @@ Result<std::unique_ptr<MeasurementPipeline>> MeasurementPipeline::Create(
     }
   }
   p->active_.assign(net.observations.size(), 0);
+  Result<std::vector<CentroidDetector>> detectors = MakeDetectors(options.detector, net.cameras);
+  if (!detectors.ok()) return detectors.error();
+  p->detectors_ = std::move(detectors.value());
   for (const Camera& c : net.cameras) {
-    Result<CentroidDetector> d = CentroidDetector::Create(options.detector, c.width, c.height);
-    if (!d.ok()) return Error{"camera " + c.id + ": " + d.error().message};
-    p->detectors_.push_back(std::move(d).value());
     Result<KnownTargetMatcher> m =
         KnownTargetMatcher::Create(options.match, p->points_, options.detector.max_detections);
     if (!m.ok()) return Error{"camera " + c.id + ": " + m.error().message};
@@ -132,6 +132,24 @@ Status MeasurementPipeline::SetMatchOptions(const MatchOptions& options) {
   }
   options_.match = options;
   return Status::Ok();
+}
+
+Result<std::vector<CentroidDetector>> MeasurementPipeline::MakeDetectors(
+    const DetectorOptions& options, const std::vector<Camera>& cameras) {
+  std::vector<CentroidDetector> detectors;
+  for (const Camera& c : cameras) {
+    Result<CentroidDetector> d = CentroidDetector::Create(options, c.width, c.height);
+    if (!d.ok()) return Error{"camera " + c.id + ": " + d.error().message};
+    detectors.push_back(std::move(d).value());
+  }
+  return detectors;
+}
+
+void MeasurementPipeline::SwapDetectors(std::vector<CentroidDetector>* detectors,
+                                        DetectorOptions* options) noexcept {
+  if (detectors->size() != detectors_.size()) return;  // not made for these cameras
+  detectors_.swap(*detectors);
+  std::swap(options_.detector, *options);
 }
 
 void MeasurementPipeline::Predict(int j) noexcept {
@@ -225,7 +243,8 @@ const output::FrameOutput& MeasurementPipeline::Process(std::span<const CameraIm
       f.flags |= output::kFrameCameraMissing;
       continue;
     }
-    ++cameras_used;
+    // A camera contributes when some target was matched in it.
+    cameras_used += matchers_[j].matches().empty() ? 0 : 1;
     for (const TargetMatch& m : matchers_[j].matches()) {
       const int o = j * points_ + m.target;
       const Detection& d = detections[m.detection];

@@ -25,7 +25,9 @@
 // Degraded operation is explicit: a camera absent from the set (or whose
 // image cannot be processed) contributes nothing, its pose is held, and
 // the frame carries kFrameCameraMissing; a target matched in fewer than
-// two cameras is unmeasured (kTargetTooFewRays, no coordinates). A target
+// two cameras is unmeasured (kTargetTooFewRays, no coordinates); with fewer
+// than two cameras in which anything was matched nothing is measured and
+// the frame carries kFrameDegenerate. A target
 // that is not measured keeps its last coordinates as the prediction for
 // the next frame (the matcher's gate must cover its motion meanwhile).
 //
@@ -116,6 +118,15 @@ class MeasurementPipeline {
   // New solver / matching settings (SIGHUP): from the next frame set.
   Status SetAdjustmentOptions(const AdjustmentOptions& options);
   Status SetMatchOptions(const MatchOptions& options);
+
+  // New detection settings without allocating on the frame path: the
+  // detectors are made anywhere (MakeDetectors allocates) and swapped in
+  // by the thread that calls Process; *detectors then holds the old ones,
+  // for their owner to free off the frame path.
+  static Result<std::vector<CentroidDetector>> MakeDetectors(const DetectorOptions& options,
+                                                             const std::vector<Camera>& cameras);
+  void SwapDetectors(std::vector<CentroidDetector>* detectors, DetectorOptions* options) noexcept;
+  const DetectorOptions& detector_options() const { return options_.detector; }
 
   int cameras() const { return static_cast<int>(network_.cameras.size()); }
   // The live network: current poses and target coordinates.

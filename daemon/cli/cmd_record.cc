@@ -2,8 +2,12 @@
 // recording (docs/recording-format.md).
 //
 //   sepadj record --camera aravis:ADDRESS_OR_SERIAL [--camera ...] --frames N -o DIR
+//   sepadj record --config CELL.yaml --frames N -o DIR
 //
-// (The --config CELL.yaml form waits for the cell configuration reader.)
+// With --config every camera of the cell is recorded from its configured
+// driver and settings (the daemon's sources, service::MakeCellSources),
+// each into the folder of its id, with the cell's cameras and control
+// targets as the manifest's calibration snapshot.
 // Progress goes to a terminal on stderr; a camera lost during the
 // recording is reported and reconnected, and the recording goes on until
 // every camera has N frames. Exit 0 when done, 1 when the recording
@@ -19,7 +23,10 @@
 #include <string>
 #include <vector>
 
+#include "core/network/network_io.h"
 #include "daemon/cli/commands.h"
+#include "daemon/config/cell_config.h"
+#include "daemon/service/cell_runner.h"
 #include "drivers/player/recorder.h"
 #include "drivers/registry.h"
 
@@ -52,21 +59,54 @@ std::string FolderName(const std::string& id, std::size_t i, std::set<std::strin
   return name;
 }
 
-int RunRecord(const RecordArgs& args) {
-  if (!args.config.empty()) {
-    std::fprintf(stderr,
-                 "sepadj record: --config is not available yet (the cell configuration reader is "
-                 "not merged); name the cameras with --camera BACKEND:ADDRESS\n");
+// The cameras of a cell, opened and configured.
+struct OpenedSources {
+  std::vector<std::unique_ptr<drivers::FrameSource>> sources;
+  std::vector<std::string> ids, specs;
+  nlohmann::json calibration;
+};
+
+int OpenCell(const RecordArgs& args, OpenedSources* out) {
+  Result<config::CellConfig> cell = config::LoadCellConfig(args.config);
+  if (!cell.ok()) {
+    std::fprintf(stderr, "%s\n", cell.error().message.c_str());
     return 2;
   }
-  if (args.cameras.empty()) {
-    std::fprintf(stderr, "sepadj record: give at least one --camera (e.g. aravis:192.168.1.20)\n");
+  service::RunnerOptions options;
+  options.buffer_count = args.buffers;
+  Result<std::vector<service::CellSource>> sources = service::MakeCellSources(*cell, options);
+  if (!sources.ok()) {
+    std::fprintf(stderr, "sepadj record: %s\n", sources.error().message.c_str());
     return 2;
   }
-  if (args.frames == 0) {
-    std::fprintf(stderr, "sepadj record: --frames must be at least 1\n");
-    return 2;
+  Network snapshot;
+  for (size_t i = 0; i < sources->size(); ++i) {
+    service::CellSource& source = (*sources)[i];
+    const config::CameraConfig& camera = cell->cameras[i];
+    if (Status s = service::OpenCellSource(&source, camera.camera); !s.ok()) {
+      std::fprintf(stderr, "sepadj record: %s\n", s.message().c_str());
+      return 2;
+    }
+    out->ids.push_back(camera.id);
+    out->specs.push_back(std::string(config::DriverName(camera.driver)) + ":" + camera.id);
+    out->sources.push_back(std::move(source.source));
+    snapshot.cameras.push_back(camera.camera);
   }
+  for (const config::ControlTarget& c : cell->control) {
+    Point p;
+    p.id = c.id;
+    p.xyz = c.xyz;
+    p.is_control = true;
+    p.control.xyz = c.xyz;
+    p.control.sigma = c.sigma;
+    snapshot.points.push_back(p);
+  }
+  snapshot.meta = {{"kind", "cell"}, {"system_id", cell->system_id}, {"source", cell->source}};
+  out->calibration = NetworkToJson(snapshot);
+  return 0;
+}
+
+int OpenCameras(const RecordArgs& args, OpenedSources* out) {
   drivers::CameraSettings settings;
   settings.buffer_count = args.buffers;
   if (!args.pixel_format.empty()) {
@@ -87,7 +127,7 @@ int RunRecord(const RecordArgs& args) {
   const bool only_buffers =
       !settings.pixel_format && !settings.exposure_us && !settings.frame_rate_hz;
 
-  std::vector<std::unique_ptr<drivers::FrameSource>> sources;
+  std::set<std::string> used;
   for (const std::string& spec : args.cameras) {
     auto source = drivers::CreateSource(spec);
     if (!source.ok()) {
@@ -109,18 +149,40 @@ int RunRecord(const RecordArgs& args) {
         std::fprintf(stderr, "sepadj record: %s: adjusted %s\n", spec.c_str(), a.c_str());
       }
     }
-    sources.push_back(std::move(*source));
+    out->ids.push_back(FolderName((*source)->description().camera_id, out->ids.size(), used));
+    out->specs.push_back(spec);
+    out->sources.push_back(std::move(*source));
   }
-  auto recorder = drivers::Recorder::Create(args.output, {});
+  return 0;
+}
+
+int RunRecord(const RecordArgs& args) {
+  if (args.config.empty() == args.cameras.empty()) {
+    std::fprintf(stderr,
+                 "sepadj record: give either --config CELL.yaml or at least one --camera (e.g. "
+                 "aravis:192.168.1.20)\n");
+    return 2;
+  }
+  if (args.frames == 0) {
+    std::fprintf(stderr, "sepadj record: --frames must be at least 1\n");
+    return 2;
+  }
+  OpenedSources opened;
+  if (const int code = args.config.empty() ? OpenCameras(args, &opened) : OpenCell(args, &opened);
+      code != 0) {
+    return code;
+  }
+  std::vector<std::unique_ptr<drivers::FrameSource>>& sources = opened.sources;
+  drivers::Recorder::Options recorder_options;
+  recorder_options.calibration = opened.calibration;
+  auto recorder = drivers::Recorder::Create(args.output, recorder_options);
   if (!recorder.ok()) {
     std::fprintf(stderr, "sepadj record: %s\n", recorder.error().message.c_str());
     return 2;
   }
-  std::set<std::string> used;
   std::vector<drivers::FrameSource*> raw;
   for (std::size_t i = 0; i < sources.size(); ++i) {
-    const std::string id = FolderName(sources[i]->description().camera_id, i, used);
-    auto added = (*recorder)->AddCamera(id, args.cameras[i], sources[i]->description());
+    auto added = (*recorder)->AddCamera(opened.ids[i], opened.specs[i], sources[i]->description());
     if (!added.ok()) {
       std::fprintf(stderr, "sepadj record: %s\n", added.error().message.c_str());
       return 2;
@@ -180,7 +242,8 @@ void AddRecord(CLI::App& app) {
   cmd->add_option("--camera", args->cameras,
                   "Camera as BACKEND:ADDRESS (aravis:ADDRESS_OR_SERIAL, aravis:fake, player:DIR); "
                   "repeat for several");
-  cmd->add_option("--config", args->config, "Cell configuration (not available yet)");
+  cmd->add_option("--config", args->config,
+                  "Cell file: record every camera of the cell from its configured driver");
   cmd->add_option("--frames", args->frames, "Frames per camera")->required();
   cmd->add_option("-o,--output", args->output, "Recording folder to create")->required();
   cmd->add_option("--pixel-format", args->pixel_format, "Mono8 | Mono12 | Mono16");

@@ -314,6 +314,7 @@ int Run(const Args& args) {
       } else {
         applied =
             bridge ? bridge->SetSolver(reloaded->solver) : runner->SetSolver(reloaded->solver);
+        if (applied.ok() && runner) applied = runner->SetDetection(*reloaded);
       }
       if (!applied.ok()) {
         spdlog::error("sepadjd: reload rejected, keeping the running configuration:\n{}",
@@ -322,7 +323,7 @@ int Run(const Args& args) {
         cell.solver = reloaded->solver;
         cell.logging = reloaded->logging;
         SetLogLevel(cell.logging.level);
-        spdlog::info("sepadjd: configuration reloaded (solver, logging)");
+        spdlog::info("sepadjd: configuration reloaded (solver, detection, logging)");
       }
       notifier.Ready();
     }

@@ -32,12 +32,6 @@ int64_t RealtimeNs() {
 // Frames in flight between a camera thread and the pipeline thread.
 constexpr int kRingFrames = 4;
 
-struct SourceSpec {
-  std::unique_ptr<drivers::FrameSource> source;
-  std::optional<drivers::CameraSettings> settings;  // Configure() with these
-  bool recorded_time = false;                       // timestamps from a recording
-};
-
 Result<drivers::CameraSettings> AravisSettings(const config::DriverSettings& s) {
   drivers::CameraSettings c;
   if (s.pixel_format == "Mono8") c.pixel_format = drivers::CameraSettings::Format::kMono8;
@@ -59,9 +53,9 @@ Result<drivers::CameraSettings> AravisSettings(const config::DriverSettings& s) 
 
 // `synthetic`: the cell's synthetic cameras (SyntheticCameras), sharing
 // one scene and start time; empty when the cell has none.
-Result<SourceSpec> MakeSource(const config::CameraConfig& camera, const RunnerOptions& options,
+Result<CellSource> MakeSource(const config::CameraConfig& camera, const RunnerOptions& options,
                               std::vector<drivers::SyntheticOptions>* synthetic, size_t index) {
-  SourceSpec spec;
+  CellSource spec;
   const config::DriverSettings& s = camera.settings;
   if (!options.replay_recording.empty() || camera.driver == config::Driver::kPlayer) {
     drivers::PlayerOptions p;
@@ -133,6 +127,51 @@ ImageView ViewOf(const drivers::Frame& f) {
 
 }  // namespace
 
+Result<std::vector<CellSource>> MakeCellSources(const config::CellConfig& cell,
+                                                const RunnerOptions& options) {
+  // Synthetic cameras render one scene with one clock.
+  std::vector<drivers::SyntheticOptions> synthetic;
+  bool any_synthetic = false;
+  for (const config::CameraConfig& c : cell.cameras) {
+    any_synthetic = any_synthetic || c.driver == config::Driver::kSynthetic;
+  }
+  if (any_synthetic && options.replay_recording.empty()) {
+    Result<MovingScene> scene = config::SceneFromCell(cell);
+    if (!scene.ok()) return Error{cell.source + ": " + scene.error().message};
+    config::SyntheticCellOptions so;
+    so.start_time_ns = SteadyNs() + 200'000'000;  // after the sources have started
+    synthetic = config::SyntheticCameras(
+        cell, std::make_shared<const MovingScene>(std::move(scene.value())), so);
+  }
+  std::vector<CellSource> sources;
+  for (size_t index = 0; index < cell.cameras.size(); ++index) {
+    const config::CameraConfig& c = cell.cameras[index];
+    Result<CellSource> source = MakeSource(c, options, &synthetic, index);
+    if (!source.ok()) return Error{"camera " + c.id + ": " + source.error().message};
+    source->id = c.id;
+    sources.push_back(std::move(source.value()));
+  }
+  return sources;
+}
+
+Status OpenCellSource(CellSource* cell_source, const sepadj::Camera& model) {
+  drivers::FrameSource& src = *cell_source->source;
+  const std::string& id = cell_source->id;
+  if (Status s = src.Open(); !s.ok()) return Error{"camera " + id + ": " + s.message()};
+  if (cell_source->settings) {
+    Result<drivers::ConfigReport> report = src.Configure(*cell_source->settings);
+    if (!report.ok()) return Error{"camera " + id + ": " + report.error().message};
+    for (const std::string& line : report->adjusted) spdlog::warn("camera {}: {}", id, line);
+  }
+  const drivers::StreamDescription& d = src.description();
+  if (d.width != model.width || d.height != model.height) {
+    return Error{"camera " + id + ": the source delivers " + std::to_string(d.width) + "x" +
+                 std::to_string(d.height) + " frames, the calibration is for " +
+                 std::to_string(model.width) + "x" + std::to_string(model.height)};
+  }
+  return Status::Ok();
+}
+
 Result<PipelineOptions> PipelineOptionsFromCell(const config::CellConfig& cell) {
   PipelineOptions o;
   Result<AdjustmentOptions> adjustment = SolverOptions(cell.solver);
@@ -181,7 +220,7 @@ std::vector<CellTarget> TargetsFromCell(const config::CellConfig& cell) {
 
 struct CellRunner::Camera {
   std::string id;
-  SourceSpec spec;
+  CellSource spec;
   SpscRing<drivers::Frame> to_pipeline{kRingFrames};
   std::unique_ptr<SpscRing<drivers::Frame>> returned;
   std::thread thread;
@@ -208,6 +247,7 @@ Result<std::unique_ptr<CellRunner>> CellRunner::Create(const config::CellConfig&
     cameras.push_back(c.camera);
     r->camera_ids_.push_back(c.id);
   }
+  r->models_ = cameras;
   const std::vector<CellTarget> targets = TargetsFromCell(cell);
   r->targets_ = targets.size();
   Result<std::unique_ptr<MeasurementPipeline>> pipeline =
@@ -237,31 +277,16 @@ Result<std::unique_ptr<CellRunner>> CellRunner::Create(const config::CellConfig&
   // its ring then fills and its thread waits.
   r->max_held_ = options.lossless ? sync.max_pending : r->slots_per_camera_;
 
-  // Synthetic cameras render one scene with one clock.
-  std::vector<drivers::SyntheticOptions> synthetic;
-  bool any_synthetic = false;
-  for (const config::CameraConfig& c : cell.cameras) {
-    any_synthetic = any_synthetic || c.driver == config::Driver::kSynthetic;
-  }
-  if (any_synthetic && options.replay_recording.empty()) {
-    Result<MovingScene> scene = config::SceneFromCell(cell);
-    if (!scene.ok()) return Error{cell.source + ": " + scene.error().message};
-    config::SyntheticCellOptions so;
-    so.start_time_ns = SteadyNs() + 200'000'000;  // after the sources have started
-    synthetic = config::SyntheticCameras(
-        cell, std::make_shared<const MovingScene>(std::move(scene.value())), so);
-  }
   // Every frame the pipeline side may hold (ring, sync, the set being
   // processed) plus the one being filled: the source's pool never runs dry.
   RunnerOptions source_options = options;
   source_options.buffer_count = r->slots_per_camera_ + 2;
-  for (size_t index = 0; index < cell.cameras.size(); ++index) {
-    const config::CameraConfig& c = cell.cameras[index];
-    Result<SourceSpec> spec = MakeSource(c, source_options, &synthetic, index);
-    if (!spec.ok()) return Error{"camera " + c.id + ": " + spec.error().message};
+  Result<std::vector<CellSource>> sources = MakeCellSources(cell, source_options);
+  if (!sources.ok()) return sources.error();
+  for (CellSource& source : *sources) {
     auto cam = std::make_unique<Camera>();
-    cam->id = c.id;
-    cam->spec = std::move(spec.value());
+    cam->id = source.id;
+    cam->spec = std::move(source);
     cam->returned = std::make_unique<SpscRing<drivers::Frame>>(r->slots_per_camera_);
     cam->held.resize(r->slots_per_camera_);
     cam->arrival_ns.assign(r->slots_per_camera_, 0);
@@ -276,23 +301,7 @@ CellRunner::~CellRunner() { Stop(); }
 Status CellRunner::Start(FrameCallback on_frame) {
   on_frame_ = std::move(on_frame);
   for (size_t j = 0; j < cameras_.size(); ++j) {
-    Camera& cam = *cameras_[j];
-    drivers::FrameSource& src = *cam.spec.source;
-    if (Status s = src.Open(); !s.ok()) return Error{"camera " + cam.id + ": " + s.message()};
-    if (cam.spec.settings) {
-      Result<drivers::ConfigReport> report = src.Configure(*cam.spec.settings);
-      if (!report.ok()) return Error{"camera " + cam.id + ": " + report.error().message};
-      for (const std::string& line : report->adjusted) {
-        spdlog::warn("camera {}: {}", cam.id, line);
-      }
-    }
-    const drivers::StreamDescription& d = src.description();
-    const sepadj::Camera& model = pipeline_->network().cameras[j];
-    if (d.width != model.width || d.height != model.height) {
-      return Error{"camera " + cam.id + ": the source delivers " + std::to_string(d.width) + "x" +
-                   std::to_string(d.height) + " frames, the calibration is for " +
-                   std::to_string(model.width) + "x" + std::to_string(model.height)};
-    }
+    if (Status s = OpenCellSource(&cameras_[j]->spec, models_[j]); !s.ok()) return s;
   }
   for (auto& cam : cameras_) {
     if (Status s = cam->spec.source->Start(); !s.ok()) {
@@ -349,6 +358,23 @@ Status CellRunner::SetSolver(const config::SolverConfig& solver) {
   std::lock_guard<std::mutex> lock(mailbox_mutex_);
   pending_solver_ = *options;
   return Status::Ok();
+}
+
+Status CellRunner::SetDetection(const config::CellConfig& cell) {
+  Result<PipelineOptions> options = PipelineOptionsFromCell(cell);
+  if (!options.ok()) return Status(options.error());
+  Result<std::vector<CentroidDetector>> detectors =
+      MeasurementPipeline::MakeDetectors(options->detector, models_);
+  if (!detectors.ok()) return Status(detectors.error());
+  std::vector<CentroidDetector> old;
+  {
+    std::lock_guard<std::mutex> lock(mailbox_mutex_);
+    old = std::move(pending_detectors_);  // the ones swapped out last time
+    pending_detectors_ = std::move(detectors.value());
+    pending_detector_options_ = options->detector;
+    detectors_pending_ = true;
+  }
+  return Status::Ok();  // `old` is freed here, off the frame path
 }
 
 void CellRunner::CameraLoop(int j) noexcept {
@@ -466,6 +492,11 @@ void CellRunner::PipelineLoop() noexcept {
           spdlog::error("solver settings refused: {}", s.message());
         }
         pending_solver_.reset();
+      }
+      if (detectors_pending_) {
+        // Swapped, not freed: the old detectors go back to the mailbox.
+        pipeline_->SwapDetectors(&pending_detectors_, &pending_detector_options_);
+        detectors_pending_ = false;
       }
       sync_stats_ = sync.stats();
     }

@@ -72,6 +72,22 @@ Result<PipelineOptions> PipelineOptionsFromCell(const config::CellConfig& cell);
 // The cell's control (and part) targets as the pipeline's targets.
 std::vector<CellTarget> TargetsFromCell(const config::CellConfig& cell);
 
+// The cell's cameras as frame sources (Closed), in camera order: the
+// configured driver of each (synthetic cameras share one scene and start
+// time), or with options.replay_recording the recording's camera of the
+// same id; each source's pool holds options.buffer_count frames.
+struct CellSource {
+  std::string id;
+  std::unique_ptr<drivers::FrameSource> source;
+  std::optional<drivers::CameraSettings> settings;  // Configure() with these
+  bool recorded_time = false;                       // timestamps from a recording
+};
+Result<std::vector<CellSource>> MakeCellSources(const config::CellConfig& cell,
+                                                const RunnerOptions& options);
+// Open() and Configure() (adjustments logged as warnings), and a check
+// that the source delivers the size of `model`. Errors name the camera.
+Status OpenCellSource(CellSource* source, const sepadj::Camera& model);
+
 struct CameraCounters {
   bool ok = false;
   bool ended = false;
@@ -113,6 +129,10 @@ class CellRunner {
   // New solver settings (SIGHUP): applied by the pipeline thread before its
   // next frame set.
   Status SetSolver(const config::SolverConfig& solver);
+  // New detection settings (SIGHUP): the detectors are made here (this
+  // thread allocates) and swapped in by the pipeline thread before its
+  // next frame set; no frame is dropped.
+  Status SetDetection(const config::CellConfig& cell);
 
   const std::vector<std::string>& camera_ids() const { return camera_ids_; }
   size_t max_targets() const { return targets_; }
@@ -146,7 +166,12 @@ class CellRunner {
 
   mutable std::mutex mailbox_mutex_;  // the pipeline thread only try_locks it
   std::optional<AdjustmentOptions> pending_solver_;
-  SyncStats sync_stats_;  // copied under mailbox_mutex_ by the pipeline thread
+  // Detectors waiting to be swapped in, or (after the swap) the old ones.
+  std::vector<CentroidDetector> pending_detectors_;
+  DetectorOptions pending_detector_options_;
+  bool detectors_pending_ = false;
+  std::vector<sepadj::Camera> models_;  // the cameras as the pipeline was made
+  SyncStats sync_stats_;                // copied under mailbox_mutex_ by the pipeline thread
 };
 
 }  // namespace sepadj::service

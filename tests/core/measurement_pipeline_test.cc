@@ -122,7 +122,8 @@ TEST(MeasurementPipeline, MissingCameraAndSingleRayTargetsAreFlagged) {
     EXPECT_GE(t.rays, 2) << t.id;
   }
   // Only one camera: nothing is measured, nothing pretends to be.
-  images = Images(RenderCell(cell, 2, 3));
+  const FrameSetImages f2 = RenderCell(cell, 2, 3);  // outlives the views
+  images = Images(f2);
   for (int j = 1; j < 4; ++j) images[j].present = false;
   const output::FrameOutput& lone = pipeline->Process(images, 2, 0);
   EXPECT_TRUE(lone.flags & output::kFrameDegenerate);

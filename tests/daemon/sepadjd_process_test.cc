@@ -273,8 +273,11 @@ TEST_F(SepadjdTest, MeasuresARecordingWatchdogOnlyWhileFramesFlow) {
   // the pipeline stalls there, so WATCHDOG=1 must stop (systemd would
   // restart a pipeline that stalls for good) and resume with the frames.
   const testing::Cell cell = testing::MakeCell();
-  const testing::CellRecording rec = testing::WriteCellRecording(cell, 40, (dir_ / "rec").string(),
-                                                                 {.gap_after = 19, .gap_s = 3.0});
+  testing::RecordingOptions ro;
+  ro.gap_after = 19;
+  ro.gap_s = 3.0;
+  const testing::CellRecording rec =
+      testing::WriteCellRecording(cell, 40, (dir_ / "rec").string(), ro);
   const fs::path config = dir_ / "cell.yaml", results = dir_ / "r.jsonl";
   std::ofstream(config) << testing::CellYaml(
       cell, rec.directory, "recorded", 0.01, nullptr,
@@ -464,6 +467,65 @@ TEST_F(SepadjdTest, DemoCellOverDdsAgreesWithResultsAndGroundTruth) {
   }
   if (have_python) {
     EXPECT_EQ(heard_python.size(), 10u);
+  }
+}
+
+TEST_F(SepadjdTest, ReloadAppliesDetectionSettingsWithoutDroppingFrames) {
+  // 30 frame sets with a 2 s pause after the 15th. During the pause the
+  // cell file's detection threshold is raised above every target's peak
+  // and SIGHUP sent: the frame sets after it find no targets (nothing
+  // measured, flagged degenerate), and none is lost.
+  const testing::Cell cell = testing::MakeCell();
+  testing::RecordingOptions ro;
+  ro.gap_after = 14;
+  ro.gap_s = 2.0;
+  const testing::CellRecording rec =
+      testing::WriteCellRecording(cell, 30, (dir_ / "rec").string(), ro);
+  const fs::path config = dir_ / "cell.yaml", results = dir_ / "r.jsonl";
+  auto write_config = [&](int threshold) {
+    std::ofstream(config) << testing::CellYaml(
+        cell, rec.directory, "recorded", 0.01, nullptr,
+        "detection: {threshold: " + std::to_string(threshold) +
+            "}\nsolver: {time_budget_us: 0, max_iterations: 50, tolerance: 1.0e-9}\n"
+            "outputs:\n  dds: {enabled: false}\n  results_file: " +
+            results.string() + "\n");
+  };
+  write_config(40);
+  NotifySocket notify(dir_ / "notify");
+  ASSERT_TRUE(notify.bound());
+  ::setenv("NOTIFY_SOCKET", (dir_ / "notify").c_str(), 1);
+  ChildProcess daemon({SEPADJD, "--config", config.string()}, /*capture_stderr=*/true);
+  ::unsetenv("NOTIFY_SOCKET");
+  ASSERT_GT(daemon.pid(), 0);
+  ASSERT_TRUE(notify.WaitFor("READY=1"));
+  // Wait (bounded) until the 15 sets before the pause are written.
+  const auto give_up = std::chrono::steady_clock::now() + std::chrono::seconds(30);
+  while (SplitLines(ReadFile(results)).size() < 15 && std::chrono::steady_clock::now() < give_up) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(20));
+  }
+  ASSERT_EQ(SplitLines(ReadFile(results)).size(), 15u) << "the pause did not come";
+  write_config(250);  // above the rendered peaks (~170 DN)
+  ::kill(daemon.pid(), SIGHUP);
+  EXPECT_TRUE(notify.WaitFor("RELOADING=1"));
+  EXPECT_TRUE(notify.WaitFor("READY=1"));
+  EXPECT_TRUE(notify.WaitFor("STOPPING=1"));
+  const std::string log = daemon.ReadAll();
+  EXPECT_EQ(daemon.Wait(), 0) << log;
+  EXPECT_NE(log.find("configuration reloaded (solver, detection, logging)"), std::string::npos)
+      << log;
+  const std::vector<std::string> lines = SplitLines(ReadFile(results));
+  ASSERT_EQ(lines.size(), 30u);
+  for (size_t k = 0; k < lines.size(); ++k) {
+    const nlohmann::json j = nlohmann::json::parse(lines[k]);
+    EXPECT_EQ(j.at("sequence").get<uint64_t>(), k);
+    int measured = 0;
+    for (const nlohmann::json& t : j.at("targets")) measured += t.at("flags").get<uint32_t>() & 1;
+    if (k < 15) {
+      EXPECT_EQ(measured, 6) << "frame " << k;
+    } else {
+      EXPECT_EQ(measured, 0) << "frame " << k;
+      EXPECT_TRUE(j.at("flags").get<uint32_t>() & 0x4) << "frame " << k;  // degenerate
+    }
   }
 }
 

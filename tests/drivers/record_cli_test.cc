@@ -94,13 +94,41 @@ TEST(RecordCli, VerifyNamesEachDamagedFile) {
   fs::remove_all(copy);
 }
 
+TEST(RecordCli, ConfigRecordsEveryCameraOfTheCell) {
+  // The demo cell's four synthetic cameras at 30 Hz, 6 frames each, with
+  // the cell as the calibration snapshot.
+  const fs::path dir = TempDir("cell");
+  CliRun run = Cli("record --config " + std::string(SEPADJ_SOURCE_DIR) +
+                   "/config/demo.yaml --frames 6 -o " + dir.string());
+  ASSERT_EQ(run.exit_code, 0) << run.out;
+  CliRun info = Cli("info " + dir.string() + " --json --verify");
+  ASSERT_EQ(info.exit_code, 0) << info.out;
+  const nlohmann::json j = nlohmann::json::parse(info.out.substr(info.out.find('{')));
+  ASSERT_EQ(j.at("cameras").size(), 4u);
+  for (size_t i = 0; i < 4; ++i) {
+    const nlohmann::json& c = j.at("cameras")[i];
+    EXPECT_EQ(c.at("id"), "cam" + std::to_string(i));
+    EXPECT_EQ(c.at("frames"), 6);
+    EXPECT_EQ(c.at("width"), 1024);
+  }
+  std::ifstream manifest(dir / "manifest.json");
+  const nlohmann::json m = nlohmann::json::parse(manifest);
+  EXPECT_EQ(m.at("calibration").at("cameras").size(), 4u);
+  EXPECT_EQ(m.at("calibration").at("points").size(), 6u);  // the control targets
+  fs::remove_all(dir);
+}
+
 TEST(RecordCli, BadArgumentsAreRefused) {
   const fs::path dir = TempDir("bad");
   CliRun none = Cli("record --frames 3 -o " + dir.string());
   EXPECT_EQ(none.exit_code, 2);
-  CliRun config = Cli("record --config cell.yaml --frames 3 -o " + dir.string());
+  EXPECT_NE(none.out.find("give either --config CELL.yaml or at least one --camera"),
+            std::string::npos)
+      << none.out;
+  CliRun config =
+      Cli("record --config " + (dir / "nothing.yaml").string() + " --frames 3 -o " + dir.string());
   EXPECT_EQ(config.exit_code, 2);
-  EXPECT_NE(config.out.find("--config is not available yet"), std::string::npos) << config.out;
+  EXPECT_NE(config.out.find("nothing.yaml"), std::string::npos) << config.out;
   CliRun backend = Cli("record --camera usb:0 --frames 3 -o " + dir.string());
   EXPECT_EQ(backend.exit_code, 2);
   EXPECT_NE(backend.out.find("aravis, libcamera, player"), std::string::npos) << backend.out;

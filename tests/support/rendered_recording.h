@@ -3,6 +3,7 @@
 // true coordinates per frame, and a cell file whose cameras play it.
 #pragma once
 
+#include <algorithm>
 #include <cstring>
 #include <fstream>
 #include <functional>
@@ -31,6 +32,11 @@ struct RecordingOptions {
   // missing(j, k) true leaves camera j's frame of set k out (a camera that
   // stopped delivering).
   std::function<bool(int, int)> missing;
+  // Rendering is the slow part of the set-up (the more so under ASan): the
+  // part's positions 0 .. distinct - 1 are rendered once each and the
+  // recording moves back and forth over them (0, 1, .., d-1, d-2, .., 0, 1,
+  // ..), so the part never jumps between frame sets; the truth follows.
+  int distinct = 10;
 };
 
 // Writes `frames` frame sets into `directory` (created); frame set k has
@@ -55,8 +61,13 @@ inline CellRecording WriteCellRecording(const Cell& cell, int frames, const std:
     d.frame_rate_hz = o.rate_hz;
     if (!(*recorder)->AddCamera(c.id, "render:" + c.id, d).ok()) std::abort();
   }
+  std::vector<FrameSetImages> rendered;
+  const int distinct = std::max(1, std::min(o.distinct, frames));
+  for (int k = 0; k < distinct; ++k) rendered.push_back(RenderCell(cell, k, 1000 + k));
   for (int k = 0; k < frames; ++k) {
-    const FrameSetImages set = RenderCell(cell, k, 1000 + k);
+    const int period = std::max(1, 2 * (distinct - 1));
+    const int phase = k % period;
+    const FrameSetImages& set = rendered[phase < distinct ? phase : period - phase];
     rec.truth.push_back(set.truth);
     for (size_t j = 0; j < cell.cameras.size(); ++j) {
       if (o.missing && o.missing(static_cast<int>(j), k)) continue;
