@@ -35,10 +35,8 @@
 
 #include "daemon/cli/commands.h"
 #include "daemon/config/cell_config.h"
-#include "daemon/dds/cyclone_profile.h"
-#include "daemon/dds/dds_publisher.h"
+#include "daemon/output/cell_sinks.h"
 #include "daemon/output/output_queue.h"
-#include "daemon/output/results_file.h"
 #include "daemon/service/cell_runner.h"
 #include "drivers/player/ground_truth.h"
 #include "drivers/player/recording_info.h"
@@ -165,33 +163,14 @@ int RunReplay(const ReplayArgs& args) {
   service::CellRunner& runner = **created;
 
   SummarySink summary;
-  std::vector<output::FrameSink*> sinks = {&summary};
-  std::unique_ptr<output::ResultsFile> results;
-  if (!args.output.empty()) {
-    Result<std::unique_ptr<output::ResultsFile>> r =
-        output::ResultsFile::Create(args.output, cell.system_id);
-    if (!r.ok()) {
-      std::fprintf(stderr, "sepadj replay: %s\n", r.error().message.c_str());
-      return 2;
-    }
-    results = std::move(r.value());
-    sinks.push_back(results.get());
+  Result<output::CellSinks> made = output::MakeCellSinks(cell, args.publish, args.output,
+                                                         runner.camera_ids(), runner.max_targets());
+  if (!made.ok()) {
+    std::fprintf(stderr, "sepadj replay: %s\n", made.error().message.c_str());
+    return 2;
   }
-  std::unique_ptr<dds::DdsPublisher> publisher;
-  if (args.publish) {
-    if (Status s = dds::UseCycloneProfile(cell.outputs.dds.profile); !s.ok()) {
-      std::fprintf(stderr, "sepadj replay: %s\n", s.message().c_str());
-      return 1;
-    }
-    Result<std::unique_ptr<dds::DdsPublisher>> p = dds::DdsPublisher::Create(
-        cell.outputs.dds, cell.system_id, runner.camera_ids(), runner.max_targets());
-    if (!p.ok()) {
-      std::fprintf(stderr, "sepadj replay: %s\n", p.error().message.c_str());
-      return 1;
-    }
-    publisher = std::move(p.value());
-    sinks.push_back(publisher.get());
-  }
+  std::vector<output::FrameSink*> sinks = made->sinks();
+  sinks.push_back(&summary);
   output::OutputQueueOptions queue_options;
   queue_options.capacity = std::max(cell.outputs.dds.queue_capacity, 16);
   queue_options.max_targets = runner.max_targets();

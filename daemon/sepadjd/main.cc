@@ -45,10 +45,8 @@
 #include <thread>
 
 #include "daemon/config/cell_config.h"
-#include "daemon/dds/cyclone_profile.h"
-#include "daemon/dds/dds_publisher.h"
+#include "daemon/output/cell_sinks.h"
 #include "daemon/output/output_queue.h"
-#include "daemon/output/results_file.h"
 #include "daemon/service/cell_runner.h"
 #include "daemon/service/network_frame_pipeline.h"
 #include "daemon/service/notifier.h"
@@ -159,33 +157,13 @@ int Run(const Args& args) {
     camera_ids = runner->camera_ids();
   }
 
-  std::vector<output::FrameSink*> sinks;
-  std::unique_ptr<dds::DdsPublisher> publisher;
-  if (cell.outputs.dds.enabled) {
-    if (Status s = dds::UseCycloneProfile(cell.outputs.dds.profile); !s.ok()) {
-      std::fprintf(stderr, "%s\n", s.message().c_str());
-      return 1;
-    }
-    Result<std::unique_ptr<dds::DdsPublisher>> p =
-        dds::DdsPublisher::Create(cell.outputs.dds, cell.system_id, camera_ids, max_targets);
-    if (!p.ok()) {
-      std::fprintf(stderr, "%s\n", p.error().message.c_str());
-      return 1;
-    }
-    publisher = std::move(p.value());
-    sinks.push_back(publisher.get());
+  Result<output::CellSinks> made = output::MakeCellSinks(
+      cell, cell.outputs.dds.enabled, cell.outputs.results_file, camera_ids, max_targets);
+  if (!made.ok()) {
+    std::fprintf(stderr, "%s\n", made.error().message.c_str());
+    return 1;
   }
-  std::unique_ptr<output::ResultsFile> results;
-  if (!cell.outputs.results_file.empty()) {
-    Result<std::unique_ptr<output::ResultsFile>> r =
-        output::ResultsFile::Create(cell.outputs.results_file, cell.system_id);
-    if (!r.ok()) {
-      std::fprintf(stderr, "%s\n", r.error().message.c_str());
-      return 1;
-    }
-    results = std::move(r.value());
-    sinks.push_back(results.get());
-  }
+  const std::vector<output::FrameSink*> sinks = made->sinks();
   output::OutputQueueOptions queue_options;
   queue_options.capacity = cell.outputs.dds.queue_capacity;
   queue_options.max_targets = max_targets;

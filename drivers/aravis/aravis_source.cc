@@ -132,7 +132,7 @@ struct AravisSource::Impl {
   // Frame ids and clock mapping.
   bool have_last_id = false;
   uint64_t last_id = 0;
-  guint64 last_underruns = 0;
+  uint64_t incomplete_since_last = 0;  // incomplete buffers since the last complete one
   std::array<int64_t, 64> offsets{};
   std::size_t n_offsets = 0;
   std::size_t next_offset = 0;
@@ -182,6 +182,7 @@ struct AravisSource::Impl {
     const char* serial = arv_camera_get_device_serial_number(camera, nullptr);
     camera_id = serial != nullptr && *serial != '\0' ? serial : address.value;
     have_last_id = false;
+    incomplete_since_last = 0;
     n_offsets = next_offset = 0;
     connected = true;
     return Status::Ok();
@@ -236,7 +237,6 @@ struct AravisSource::Impl {
     for (int i = 0; i < settings.buffer_count; ++i) {
       arv_stream_push_buffer(stream, arv_buffer_new_allocate(payload));
     }
-    last_underruns = 0;
     arv_camera_start_acquisition(camera, &error);
     if (error != nullptr) {
       g_object_unref(stream);
@@ -553,24 +553,34 @@ FrameResult AravisSource::NextImpl(Deadline deadline) noexcept {
     ArvBuffer* buffer = remaining_ns > 0 ? arv_stream_timeout_pop_buffer(
                                                m.stream, static_cast<guint64>(remaining_ns / 1000))
                                          : arv_stream_try_pop_buffer(m.stream);
-    guint64 completed = 0, failures = 0, underruns = 0;
-    arv_stream_get_statistics(m.stream, &completed, &failures, &underruns);
-    if (underruns > m.last_underruns) stats_.frames_lost += underruns - m.last_underruns;
-    m.last_underruns = underruns;
+    // Frames lost for want of a free buffer show up as gaps in the frame
+    // ids below. (Aravis's own n_underruns counts packets, not frames: the
+    // GV stream thread counts one for every packet of a frame that found
+    // no input buffer.)
     if (buffer == nullptr) {
       if (m.control_lost.load()) return NextImpl(deadline);  // reports the loss
       return FrameResult(SourceErrorKind::kTimeout);
     }
     // GigE Vision 1.x block ids are 16 bits and wrap from 65535 to 1; a
-    // jump of more than half the range is a restart, not a loss.
+    // jump of more than half the range is a restart, not a loss. Only
+    // complete buffers carry an id to count from (a failed one may carry
+    // 0); the incomplete frames between two complete ones are in the gap
+    // but counted as incomplete, not lost.
     const uint64_t id = arv_buffer_get_frame_id(buffer);
-    if (m.have_last_id && id != m.last_id) {
-      const uint64_t gap = id > m.last_id ? id - m.last_id - 1 : id + 65535 - m.last_id - 1;
-      if (gap < 32768) stats_.frames_lost += gap;
-    }
-    m.have_last_id = true;
-    m.last_id = id;
     const bool complete = arv_buffer_get_status(buffer) == ARV_BUFFER_STATUS_SUCCESS;
+    if (complete) {
+      if (m.have_last_id && id != m.last_id) {
+        const uint64_t gap = id > m.last_id ? id - m.last_id - 1 : id + 65535 - m.last_id - 1;
+        if (gap < 32768 && gap > m.incomplete_since_last) {
+          stats_.frames_lost += gap - m.incomplete_since_last;
+        }
+      }
+      m.have_last_id = true;
+      m.last_id = id;
+      m.incomplete_since_last = 0;
+    } else {
+      ++m.incomplete_since_last;
+    }
     if (!complete) {
       ++stats_.frames_incomplete;
       if (!m.settings.deliver_incomplete) {

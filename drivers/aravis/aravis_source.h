@@ -23,8 +23,9 @@
 // the smallest (receive time - camera time) of the last 64 frames (the
 // frame with the least transport delay); reset when the camera reconnects.
 // Frames with missing packets are counted (stats().frames_incomplete) and
-// dropped unless deliver_incomplete; gaps in the frame ids and buffer
-// underruns are counted as lost.
+// dropped unless deliver_incomplete; gaps in the frame ids between two
+// complete frames, less the incomplete ones in between, are counted as
+// lost (frames that found no free buffer among them).
 //
 // Device loss: Aravis's "control-lost" signal (heartbeat failure) or the
 // device's errors make Next() return kDeviceLost once; the following

@@ -87,7 +87,7 @@ TEST(Rigid, TransformCamFromWorldKeepsImages) {
   const Rigid3 cam{RotationFromVector({0.1, 0.2, -0.3}), {10, 20, 3000}};
   const Similarity3 s{1.7, RotationFromVector({-0.5, 0.1, 0.8}), {100, -40, 7}};
   const Rigid3 moved = TransformCamFromWorld(cam, s);
-  for (const Eigen::Vector3d x : {Eigen::Vector3d(1, 2, 3), Eigen::Vector3d(-300, 200, 50)}) {
+  for (const Eigen::Vector3d& x : {Eigen::Vector3d(1, 2, 3), Eigen::Vector3d(-300, 200, 50)}) {
     const Eigen::Vector3d a = cam * x, b = moved * (s * x);
     EXPECT_NEAR((a.hnormalized() - b.hnormalized()).norm(), 0, 1e-12);
   }

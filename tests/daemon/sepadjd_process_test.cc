@@ -174,6 +174,23 @@ class NotifySocket {
   size_t seen_ = 0;
 };
 
+// sepadjd started as systemd would: NOTIFY_SOCKET (and WATCHDOG_USEC when
+// given) in its environment only, stderr captured with stdout.
+std::unique_ptr<ChildProcess> StartUnderNotify(const std::vector<std::string>& argv,
+                                               const fs::path& socket,
+                                               const char* watchdog_usec = nullptr) {
+  ::setenv("NOTIFY_SOCKET", socket.c_str(), 1);
+  if (watchdog_usec != nullptr) ::setenv("WATCHDOG_USEC", watchdog_usec, 1);
+  auto process = std::make_unique<ChildProcess>(argv, /*capture_stderr=*/true);
+  ::unsetenv("NOTIFY_SOCKET");
+  ::unsetenv("WATCHDOG_USEC");
+  return process;
+}
+
+// The solver of the recording tests: converged to the optimum, no budget.
+constexpr const char* kRecordingSolver =
+    "solver: {method: accelerated, max_iterations: 50, time_budget_us: 0, tolerance: 1.0e-9}\n";
+
 std::string CellYaml(const fs::path& results, int max_iterations) {
   std::string text = ReadFile(std::string(SEPADJ_SOURCE_DIR) + "/config/demo.yaml");
   auto replace = [&](const std::string& a, const std::string& b) {
@@ -209,13 +226,10 @@ TEST_F(SepadjdTest, ServiceProtocolAndOutputsOverLoopbackDds) {
            1);
   ChildProcess listen({SEPADJ_CLI, "listen", "--domain", "86", "--prefix", "sepadj_", "--format",
                        "jsonl", "--count", "10", "--timeout", "60"});
-  ::setenv("NOTIFY_SOCKET", (dir_ / "notify").c_str(), 1);
-  ::setenv("WATCHDOG_USEC", "400000", 1);
-  ChildProcess daemon({SEPADJD, "--config", cell.string(), "--network-source", net.string(),
-                       "--rate-hz", "50", "--noise-px", "0.05"},
-                      /*capture_stderr=*/true);
-  ::unsetenv("NOTIFY_SOCKET");
-  ::unsetenv("WATCHDOG_USEC");
+  const auto process = StartUnderNotify({SEPADJD, "--config", cell.string(), "--network-source",
+                                         net.string(), "--rate-hz", "50", "--noise-px", "0.05"},
+                                        dir_ / "notify", "400000");
+  ChildProcess& daemon = *process;
   ASSERT_GT(daemon.pid(), 0);
 
   EXPECT_TRUE(notify.WaitFor("READY=1"));
@@ -281,16 +295,13 @@ TEST_F(SepadjdTest, MeasuresARecordingWatchdogOnlyWhileFramesFlow) {
   const fs::path config = dir_ / "cell.yaml", results = dir_ / "r.jsonl";
   std::ofstream(config) << testing::CellYaml(
       cell, rec.directory, "recorded", 0.01, nullptr,
-      "solver: {method: accelerated, max_iterations: 50, time_budget_us: 0, tolerance: 1.0e-9}\n"
-      "outputs:\n  dds: {enabled: false}\n  results_file: " +
-          results.string() + "\n");
+      std::string(kRecordingSolver) +
+          "outputs:\n  dds: {enabled: false}\n  results_file: " + results.string() + "\n");
   NotifySocket notify(dir_ / "notify");
   ASSERT_TRUE(notify.bound());
-  ::setenv("NOTIFY_SOCKET", (dir_ / "notify").c_str(), 1);
-  ::setenv("WATCHDOG_USEC", "400000", 1);
-  ChildProcess daemon({SEPADJD, "--config", config.string()}, /*capture_stderr=*/true);
-  ::unsetenv("NOTIFY_SOCKET");
-  ::unsetenv("WATCHDOG_USEC");
+  const auto process =
+      StartUnderNotify({SEPADJD, "--config", config.string()}, dir_ / "notify", "400000");
+  ChildProcess& daemon = *process;
   ASSERT_GT(daemon.pid(), 0);
   EXPECT_TRUE(notify.WaitFor("READY=1"));
   EXPECT_TRUE(notify.WaitFor("WATCHDOG=1"));
@@ -329,15 +340,14 @@ TEST_F(SepadjdTest, CameraThatStopsIsReportedLostOthersMeasureItComesBack) {
   const fs::path config = dir_ / "cell.yaml", results = dir_ / "r.jsonl";
   std::ofstream(config) << testing::CellYaml(
       cell, rec.directory, "recorded", 0.01, nullptr,
-      "solver: {method: accelerated, max_iterations: 50, time_budget_us: 0, tolerance: 1.0e-9}\n"
-      "sync: {mode: sequence, max_wait_ms: 100, incomplete: partial, min_cameras: 2}\n"
-      "outputs:\n  dds: {enabled: false}\n  results_file: " +
+      std::string(kRecordingSolver) +
+          "sync: {mode: sequence, max_wait_ms: 100, incomplete: partial, min_cameras: 2}\n"
+          "outputs:\n  dds: {enabled: false}\n  results_file: " +
           results.string() + "\n");
   NotifySocket notify(dir_ / "notify");
   ASSERT_TRUE(notify.bound());
-  ::setenv("NOTIFY_SOCKET", (dir_ / "notify").c_str(), 1);
-  ChildProcess daemon({SEPADJD, "--config", config.string()}, /*capture_stderr=*/true);
-  ::unsetenv("NOTIFY_SOCKET");
+  const auto process = StartUnderNotify({SEPADJD, "--config", config.string()}, dir_ / "notify");
+  ChildProcess& daemon = *process;
   ASSERT_GT(daemon.pid(), 0);
   EXPECT_TRUE(notify.WaitFor("READY=1"));
   // Lost after 2 s without a frame (the status is posted once a second).
@@ -485,17 +495,14 @@ TEST_F(SepadjdTest, ReloadAppliesDetectionSettingsWithoutDroppingFrames) {
   auto write_config = [&](int threshold) {
     std::ofstream(config) << testing::CellYaml(
         cell, rec.directory, "recorded", 0.01, nullptr,
-        "detection: {threshold: " + std::to_string(threshold) +
-            "}\nsolver: {time_budget_us: 0, max_iterations: 50, tolerance: 1.0e-9}\n"
-            "outputs:\n  dds: {enabled: false}\n  results_file: " +
-            results.string() + "\n");
+        "detection: {threshold: " + std::to_string(threshold) + "}\n" + kRecordingSolver +
+            "outputs:\n  dds: {enabled: false}\n  results_file: " + results.string() + "\n");
   };
   write_config(40);
   NotifySocket notify(dir_ / "notify");
   ASSERT_TRUE(notify.bound());
-  ::setenv("NOTIFY_SOCKET", (dir_ / "notify").c_str(), 1);
-  ChildProcess daemon({SEPADJD, "--config", config.string()}, /*capture_stderr=*/true);
-  ::unsetenv("NOTIFY_SOCKET");
+  const auto process = StartUnderNotify({SEPADJD, "--config", config.string()}, dir_ / "notify");
+  ChildProcess& daemon = *process;
   ASSERT_GT(daemon.pid(), 0);
   ASSERT_TRUE(notify.WaitFor("READY=1"));
   // Wait (bounded) until the 15 sets before the pause are written.
