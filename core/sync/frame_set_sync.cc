@@ -1,5 +1,7 @@
 #include "core/sync/frame_set_sync.h"
 
+#include <algorithm>
+#include <cstdlib>
 #include <limits>
 #include <string>
 
@@ -16,6 +18,9 @@ Status SyncOptions::Validate(int cameras) const {
   if (min_cameras < 1 || min_cameras > cameras) {
     return Error{"sync: min_cameras must be 1.." + std::to_string(cameras) + ", got " +
                  std::to_string(min_cameras)};
+  }
+  if (restart_after < 1) {
+    return Error{"sync: restart_after must be at least 1, got " + std::to_string(restart_after)};
   }
   if (max_pending < 1 || max_pending > 64) {
     return Error{"sync: max_pending must be 1..64, got " + std::to_string(max_pending)};
@@ -35,6 +40,8 @@ Result<FrameSetSync> FrameSetSync::Create(const SyncOptions& options, int camera
 FrameSetSync::FrameSetSync(const SyncOptions& options, int cameras)
     : options_(options), cameras_(cameras) {
   if (options_.sequence_offset.empty()) options_.sequence_offset.assign(cameras, 0);
+  consecutive_late_.assign(cameras, 0);
+  stats_.clock_offset_ns.assign(cameras, 0.0);
   pending_.resize(options_.max_pending);
   for (Pending& p : pending_) {
     p.handle.assign(cameras, -1);
@@ -103,6 +110,16 @@ bool FrameSetSync::Close(int p, FrameSet* out) {
     set.handle[c] = -1;
   }
   out->timestamp_ns = base + sum / set.present;
+  if (set.present >= 2) {
+    // Each camera's offset from the set's mean capture time.
+    constexpr double kWeight = 1.0 / 16;
+    for (int c = 0; c < cameras_; ++c) {
+      if (out->handle[c] < 0) continue;
+      const double offset = static_cast<double>(out->camera_timestamp_ns[c] - out->timestamp_ns);
+      double& average = stats_.clock_offset_ns[c];
+      average += kWeight * (offset - average);
+    }
+  }
   set.present = 0;
   return true;
 }
@@ -113,15 +130,40 @@ Status FrameSetSync::Add(const SyncFrame& f, int64_t now_ns) {
     return Error{"sync: camera index " + std::to_string(f.camera) + " out of range"};
   }
   const bool by_sequence = options_.mode == SyncMode::kSequence;
-  const int64_t key = by_sequence
-                          ? static_cast<int64_t>(f.sequence) + options_.sequence_offset[f.camera]
-                          : f.timestamp_ns;
+  int64_t key = by_sequence ? static_cast<int64_t>(f.sequence) + options_.sequence_offset[f.camera]
+                            : f.timestamp_ns;
   const int64_t reach = by_sequence ? 0 : options_.tolerance_ns;
   if (emitted_any_ && key <= last_key_ + reach) {
-    ++stats_.late;
-    Discard(f.handle);
-    return Status::Ok();
+    if (!by_sequence || ++consecutive_late_[f.camera] < options_.restart_after) {
+      ++stats_.late;
+      Discard(f.handle);
+      return Status::Ok();
+    }
+    // The counter restarted. Its frame belongs to the pending set whose
+    // capture time is nearest its own (among those it is missing from),
+    // else to the instant after the newest one seen; so do its next ones.
+    int best = -1;
+    int64_t best_distance = std::numeric_limits<int64_t>::max();
+    for (int p = 0; p < static_cast<int>(pending_.size()); ++p) {
+      const Pending& set = pending_[p];
+      if (!set.used || set.handle[f.camera] >= 0) continue;
+      for (int c = 0; c < cameras_; ++c) {
+        if (set.handle[c] < 0) continue;
+        const int64_t d = std::abs(set.timestamp_ns[c] - f.timestamp_ns);
+        if (d < best_distance) {
+          best_distance = d;
+          best = p;
+        }
+        break;
+      }
+    }
+    const int64_t target = best >= 0 ? pending_[best].key : std::max(newest_key_, last_key_) + 1;
+    options_.sequence_offset[f.camera] += target - key;
+    key = target;
+    ++stats_.restarts;
   }
+  consecutive_late_[f.camera] = 0;
+  newest_key_ = std::max(newest_key_, key);
   int slot = -1;
   for (int p = 0; p < static_cast<int>(pending_.size()); ++p) {
     const Pending& set = pending_[p];

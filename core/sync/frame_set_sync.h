@@ -5,7 +5,11 @@
 // Which frames belong together:
 //   - kSequence: equal frame counters (sequence + the camera's
 //     sequence_offset). Hardware-triggered cameras, the synthetic source
-//     and its recordings count the same trigger pulses.
+//     and its recordings count the same trigger pulses. A camera whose
+//     counter restarts (power-cycled: its frames all arrive "late") is
+//     re-aligned after restart_after consecutive late frames: its offset
+//     is changed so that its next frame joins the newest instant's
+//     successor, and the restart is counted.
 //   - kTimestamp: capture times (host clock, drivers/host_clock.h) within
 //     tolerance_ns of the set's first frame. Free-running cameras.
 //
@@ -46,6 +50,7 @@ struct SyncOptions {
   bool partial = true;               // hand out incomplete sets (else drop them)
   int min_cameras = 2;               // 1..cameras: fewest frames in a partial set
   int max_pending = 8;               // 1..64 sets waiting for their frames
+  int restart_after = 3;  // kSequence: consecutive late frames that mean a restart (>= 1)
   // kSequence: added to each camera's sequence (empty: all 0).
   std::vector<int64_t> sequence_offset;
 
@@ -75,6 +80,12 @@ struct SyncStats {
   uint64_t late = 0;        // frames for an instant already handed out
   uint64_t duplicates = 0;  // a second frame of a camera for the same set
   uint64_t evicted = 0;     // sets closed early because every slot was taken
+  uint64_t restarts = 0;    // kSequence: cameras whose counter restarted, re-aligned
+  // Per camera: its capture clock's offset from the mean of the cameras
+  // in the sets it was part of (ns; exponential average over the last
+  // ~16 sets with two or more cameras), 0 until then. A camera whose
+  // timestamps lag or lead shows here (a wrong PTP / host mapping).
+  std::vector<double> clock_offset_ns;
 };
 
 class FrameSetSync {
@@ -125,7 +136,9 @@ class FrameSetSync {
   int cameras_ = 0;
   std::vector<Pending> pending_;
   bool emitted_any_ = false;
-  int64_t last_key_ = 0;  // of the last set handed out or dropped
+  int64_t last_key_ = 0;               // of the last set handed out or dropped
+  std::vector<int> consecutive_late_;  // per camera
+  int64_t newest_key_ = 0;             // the largest key seen
   std::vector<int> discarded_;
   int discarded_count_ = 0;
   SyncStats stats_;

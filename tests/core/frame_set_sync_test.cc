@@ -223,6 +223,62 @@ TEST(FrameSetSync, EveryFrameIsHandedOutOrDiscardedAndSetsAreOrdered) {
   EXPECT_EQ(s.complete + s.partial + s.dropped, 400u);
 }
 
+TEST(FrameSetSync, RestartedCounterIsRealignedByTime) {
+  // Three cameras at 30 Hz; camera 2 is power-cycled before instant 10 and
+  // counts from 0 again. Its first restart_after - 1 frames are late; the
+  // next is placed by its capture time and the rest follow.
+  SyncOptions o;
+  o.max_wait_ns = 5 * kMs;
+  o.restart_after = 3;
+  FrameSetSync sync = Make(o, 3);
+  FrameSet set = sync.MakeFrameSet();
+  const int64_t period = 33'333'333;
+  std::vector<int> present;
+  int handle = 0;
+  for (int k = 0; k < 20; ++k) {
+    const int64_t now = k * period;
+    for (int c = 0; c < 3; ++c) {
+      const uint64_t sequence = c == 2 && k >= 10 ? k - 10 : k;
+      ASSERT_TRUE(sync.Add({c, sequence, now + c * 1000, handle++}, now).ok());
+    }
+    while (sync.Pop(now + period / 2, &set)) present.push_back(set.present);
+    sync.ClearDiscarded();
+  }
+  while (sync.Flush(&set)) present.push_back(set.present);
+  ASSERT_EQ(present.size(), 20u);
+  for (int k = 0; k < 20; ++k) {
+    EXPECT_EQ(present[k], k == 10 || k == 11 ? 2 : 3) << "instant " << k;
+  }
+  EXPECT_EQ(sync.stats().restarts, 1u);
+  EXPECT_EQ(sync.stats().late, 2u);
+}
+
+TEST(FrameSetSync, ClockOffsetsOfTheCamerasAreEstimated) {
+  // Camera 1's timestamps run 200 us late, camera 0's and 2's are right:
+  // against the mean of each set, 1 is +133 us and the others -67 us.
+  SyncOptions o;
+  o.mode = SyncMode::kTimestamp;
+  o.tolerance_ns = 1'000'000;
+  FrameSetSync sync = Make(o, 3);
+  FrameSet set = sync.MakeFrameSet();
+  std::mt19937_64 rng(4);
+  std::normal_distribution<double> jitter(0, 5000);  // 5 us
+  int handle = 0;
+  for (int k = 0; k < 200; ++k) {
+    for (int c = 0; c < 3; ++c) {
+      const int64_t ts =
+          k * 33'333'333LL + (c == 1 ? 200'000 : 0) + static_cast<int64_t>(jitter(rng));
+      ASSERT_TRUE(sync.Add({c, 0, ts, handle++}, 0).ok());
+    }
+    ASSERT_TRUE(sync.Pop(0, &set));
+  }
+  const std::vector<double>& offset = sync.stats().clock_offset_ns;
+  ASSERT_EQ(offset.size(), 3u);
+  EXPECT_NEAR(offset[0], -66'667, 5000);
+  EXPECT_NEAR(offset[1], 133'333, 5000);
+  EXPECT_NEAR(offset[2], -66'667, 5000);
+}
+
 TEST(FrameSetSync, AddAndPopAllocateNothing) {
   FrameSetSync sync = Make({}, 4);
   FrameSet set = sync.MakeFrameSet();
