@@ -7,6 +7,7 @@
 #include "drivers/aravis/aravis_source.h"
 #include "drivers/libcamera/libcamera_source.h"
 #include "drivers/player/player_source.h"
+#include "drivers/synthetic/synthetic_address.h"
 
 namespace sepadj::drivers {
 namespace {
@@ -53,6 +54,9 @@ void RegisterBuiltinBackends() {
   });
   (void)RegisterBackend(
       "player", [](std::string_view address) { return CreatePlayerSource(std::string(address)); });
+  (void)RegisterBackend("synthetic", [](std::string_view address) {
+    return CreateSyntheticSourceFromAddress(std::string(address));
+  });
 }
 
 Result<std::unique_ptr<FrameSource>> CreateSource(std::string_view spec) {

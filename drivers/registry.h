@@ -1,9 +1,10 @@
 // Registry of FrameSource backends by name. A source is named by a spec
 // "BACKEND:ADDRESS" ("aravis:127.0.0.1", "player:/data/rec1"); the part
 // after the first ':' is the backend's to interpret. The built-in
-// backends ("aravis", "libcamera", "player") are registered by
-// RegisterBuiltinBackends(), which CreateSource() calls on first use;
-// others register with RegisterBackend() (later: "synthetic").
+// backends ("aravis", "libcamera", "player", "synthetic": a quick-look
+// rendered camera, drivers/synthetic/synthetic_address.h) are registered
+// by RegisterBuiltinBackends(), which CreateSource() calls on first use;
+// others register with RegisterBackend().
 // Not for the real-time path (start-up only). Thread-safe.
 #pragma once
 

@@ -118,6 +118,29 @@ TEST(RecordCli, ConfigRecordsEveryCameraOfTheCell) {
   fs::remove_all(dir);
 }
 
+TEST(RecordCli, SyntheticCameraByAddress) {
+  const fs::path dir = TempDir("synthetic");
+  CliRun run =
+      Cli("record --camera 'synthetic:look?width=320&height=240&targets=9&fast=1' "
+          "--frames 5 -o " +
+          dir.string());
+  ASSERT_EQ(run.exit_code, 0) << run.out;
+  CliRun info = Cli("info " + dir.string() + " --json --verify");
+  ASSERT_EQ(info.exit_code, 0) << info.out;
+  const nlohmann::json j = nlohmann::json::parse(info.out.substr(info.out.find('{')));
+  ASSERT_EQ(j.at("cameras").size(), 1u);
+  EXPECT_EQ(j.at("cameras")[0].at("id"), "look");
+  EXPECT_EQ(j.at("cameras")[0].at("frames"), 5);
+  EXPECT_EQ(j.at("cameras")[0].at("width"), 320);
+  CliRun bad = Cli("record --camera 'synthetic:?colour=1' --frames 1 -o " + dir.string() + "_bad");
+  EXPECT_EQ(bad.exit_code, 2);
+  EXPECT_NE(bad.out.find("synthetic:?colour=1: unknown option \"colour\" (valid: width, height, "
+                         "targets, rate, seed, frames, fast)"),
+            std::string::npos)
+      << bad.out;
+  fs::remove_all(dir);
+}
+
 TEST(RecordCli, BadArgumentsAreRefused) {
   const fs::path dir = TempDir("bad");
   CliRun none = Cli("record --frames 3 -o " + dir.string());
