@@ -79,7 +79,6 @@ int OpenCell(const RecordArgs& args, OpenedSources* out) {
     std::fprintf(stderr, "sepadj record: %s\n", sources.error().message.c_str());
     return 2;
   }
-  Network snapshot;
   for (size_t i = 0; i < sources->size(); ++i) {
     service::CellSource& source = (*sources)[i];
     const config::CameraConfig& camera = cell->cameras[i];
@@ -90,19 +89,8 @@ int OpenCell(const RecordArgs& args, OpenedSources* out) {
     out->ids.push_back(camera.id);
     out->specs.push_back(std::string(config::DriverName(camera.driver)) + ":" + camera.id);
     out->sources.push_back(std::move(source.source));
-    snapshot.cameras.push_back(camera.camera);
   }
-  for (const config::ControlTarget& c : cell->control) {
-    Point p;
-    p.id = c.id;
-    p.xyz = c.xyz;
-    p.is_control = true;
-    p.control.xyz = c.xyz;
-    p.control.sigma = c.sigma;
-    snapshot.points.push_back(p);
-  }
-  snapshot.meta = {{"kind", "cell"}, {"system_id", cell->system_id}, {"source", cell->source}};
-  out->calibration = NetworkToJson(snapshot);
+  out->calibration = NetworkToJson(config::CalibrationSnapshot(*cell));
   return 0;
 }
 

@@ -48,24 +48,6 @@ struct SimulateArgs {
   double rate_hz = 0;
 };
 
-// The calibration snapshot of a recording: the cell's cameras and its
-// control targets (sepadj.network/1, no observations).
-Network CalibrationSnapshot(const config::CellConfig& cell) {
-  Network n;
-  for (const config::CameraConfig& c : cell.cameras) n.cameras.push_back(c.camera);
-  for (const config::ControlTarget& t : cell.control) {
-    Point p;
-    p.id = t.id;
-    p.xyz = t.xyz;
-    p.is_control = true;
-    p.control.xyz = t.xyz;
-    p.control.sigma = t.sigma;
-    n.points.push_back(p);
-  }
-  n.meta = {{"kind", "cell snapshot"}, {"cell", cell.source}, {"system_id", cell.system_id}};
-  return n;
-}
-
 int RunSimulateRecording(const SimulateArgs& args) {
   if (args.frames <= 0) {
     std::fprintf(stderr, "sepadj simulate: --frames: give the number of frames per camera (> 0)\n");
@@ -111,7 +93,7 @@ int RunSimulateRecording(const SimulateArgs& args) {
   const drivers::GroundTruth truth = drivers::GroundTruthOfScene(
       *shared_scene, cell_options.frame_rate_hz, static_cast<uint64_t>(args.frames));
   drivers::Recorder::Options recorder_options;
-  recorder_options.calibration = NetworkToJson(CalibrationSnapshot(*cell));
+  recorder_options.calibration = NetworkToJson(config::CalibrationSnapshot(*cell));
   recorder_options.ground_truth = drivers::GroundTruthToJson(truth);
   auto recorder = drivers::Recorder::Create(args.recording_dir, std::move(recorder_options));
   if (!recorder.ok()) {

@@ -889,4 +889,20 @@ Result<CellConfig> LoadCellConfig(const std::string& path) {
   return ParseCellConfig(text.str(), path, base);
 }
 
+Network CalibrationSnapshot(const CellConfig& cell) {
+  Network n;
+  for (const CameraConfig& c : cell.cameras) n.cameras.push_back(c.camera);
+  for (const ControlTarget& t : cell.control) {
+    Point p;
+    p.id = t.id;
+    p.xyz = t.xyz;
+    p.is_control = true;
+    p.control.xyz = t.xyz;
+    p.control.sigma = t.sigma;
+    n.points.push_back(p);
+  }
+  n.meta = {{"kind", "cell snapshot"}, {"cell", cell.source}, {"system_id", cell.system_id}};
+  return n;
+}
+
 }  // namespace sepadj::config

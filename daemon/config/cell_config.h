@@ -198,4 +198,8 @@ Result<CellConfig> ParseCellConfig(const std::string& yaml_text, const std::stri
 // Reads and parses a cell file.
 Result<CellConfig> LoadCellConfig(const std::string& path);
 
+// The calibration snapshot of a recording made of this cell: its cameras
+// and control targets as a network (sepadj.network/1, no observations).
+Network CalibrationSnapshot(const CellConfig& cell);
+
 }  // namespace sepadj::config
