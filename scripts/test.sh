@@ -9,6 +9,9 @@ bash scripts/install-deps.sh
 # The Python cyclonedds package for the Python subscriber's DDS test.
 bash scripts/python-venv.sh
 jobs=$(nproc)
+# One test more than cores: the process, DDS and camera tests spend much of
+# their time waiting (recorded pace, discovery, streaming).
+test_jobs=$((jobs + 1))
 
 echo "== format check (clang-format, .clang-format)"
 mapfile -t sources < <(git ls-files '*.h' '*.cc')
@@ -17,10 +20,10 @@ clang-format --dry-run --Werror "${sources[@]}"
 echo "== release build + tests"
 cmake --preset release >/dev/null
 cmake --build --preset release -j"$jobs"
-ctest --preset release -j"$jobs"
+ctest --preset release -j"$test_jobs"
 
 echo "== ASan + UBSan build + tests"
 cmake --preset asan >/dev/null
 cmake --build --preset asan -j"$jobs"
 ASAN_OPTIONS=detect_leaks=1:abort_on_error=1 UBSAN_OPTIONS=print_stacktrace=1 \
-  ctest --preset asan -j"$jobs"
+  ctest --preset asan -j"$test_jobs"

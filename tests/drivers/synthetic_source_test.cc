@@ -170,9 +170,9 @@ TEST(SyntheticSource, EndOfStreamAfterFrames) {
 TEST(SyntheticSource, RealTimePacesAndTimesOut) {
   SyntheticOptions o = TestOptions();
   o.real_time = true;
-  // Frame 0 due in 1.5 s: later than the start-up (pre-rendering the
-  // noise frames takes ~0.6 s under ASan), which is checked.
-  o.start_time_ns = HostNowNs() + 1'500'000'000;
+  // Frame 0 due in 3 s: later than the start-up (pre-rendering the noise
+  // frames takes ~0.6 s under ASan, more on a loaded machine), checked.
+  o.start_time_ns = HostNowNs() + 3'000'000'000;
   auto source = Streaming(o);
   const int64_t before = HostNowNs();
   ASSERT_GT(o.start_time_ns - before, 100'000'000) << "the start-up took longer than the lead";
