@@ -14,7 +14,8 @@
 // is the time a set's first frame waited for the rest and for the
 // pipeline — at --pace max it is the backlog; process is the pipeline
 // itself, centroiding to output),
-// sigma0, and, when the recording has ground truth, the 3D error of every
+// sigma0, each camera's clock offset against its sets' mean capture time,
+// and, when the recording has ground truth, the 3D error of every
 // measured target (RMS and max, and normalised by its reported standard
 // deviations). --json prints the summary as one JSON object instead.
 //
@@ -231,6 +232,13 @@ int RunReplay(const ReplayArgs& args) {
                      {"correspond", Json(Of(correspond))}, {"adjust", Json(Of(adjust))},
                      {"process", Json(Of(process))},       {"total", Json(Of(total))}};
   j["sigma0_median"] = Of(sigma0).median;
+  // Each camera's capture clock against the mean of its frame sets.
+  nlohmann::json offsets = nlohmann::json::object();
+  for (size_t c = 0; c < runner.camera_ids().size() && c < sync.clock_offset_ns.size(); ++c) {
+    offsets[runner.camera_ids()[c]] = sync.clock_offset_ns[c] * 1e-3;
+  }
+  j["clock_offset_us"] = offsets;
+  j["sequence_restarts"] = sync.restarts;
   const output::OutputCounters c = queue.counters();
   j["write_failures"] = c.write_failures;
 
@@ -289,6 +297,11 @@ int RunReplay(const ReplayArgs& args) {
                   q["p99"].get<double>(), q["max"].get<double>());
     }
     std::printf("  sigma0 (median) %.3f\n", j["sigma0_median"].get<double>());
+    std::printf("  clock offsets (us, against each set's mean):");
+    for (const auto& [id, us] : j["clock_offset_us"].items()) {
+      std::printf(" %s %+.1f", id.c_str(), us.get<double>());
+    }
+    std::printf("\n");
     if (j.contains("truth")) {
       const nlohmann::json& t = j["truth"];
       std::printf(

@@ -58,6 +58,11 @@ TEST_F(ReplayCliTest, ProcessesEveryFrameSetAndSummarises) {
   EXPECT_EQ(summary.at("complete"), 10);
   EXPECT_EQ(summary.at("partial"), 0);
   EXPECT_EQ(summary.at("not_converged"), 0);
+  // The recording's cameras share their capture times exactly.
+  ASSERT_EQ(summary.at("clock_offset_us").size(), 4u);
+  for (const auto& [id, us] : summary.at("clock_offset_us").items()) {
+    EXPECT_NEAR(us.get<double>(), 0.0, 1e-6) << id;
+  }
   for (const char* stage : {"centroid", "correspond", "adjust", "total"}) {
     const nlohmann::json& q = summary.at("latency_us").at(stage);
     EXPECT_GT(q.at("median").get<double>(), 0.0) << stage;
