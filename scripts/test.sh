@@ -17,10 +17,12 @@ echo "== format check (clang-format, .clang-format)"
 mapfile -t sources < <(git ls-files '*.h' '*.cc')
 clang-format --dry-run --Werror "${sources[@]}"
 
+# The release tree as CI builds it (preset ci: build/ci, without the
+# benchmarks, which `cmake --preset release` builds; CI time).
 echo "== release build + tests"
-cmake --preset release >/dev/null
-cmake --build --preset release -j"$jobs"
-ctest --preset release -j"$test_jobs"
+cmake --preset ci >/dev/null
+cmake --build --preset ci -j"$jobs"
+ctest --preset ci -j"$test_jobs"
 
 echo "== ASan + UBSan build + tests"
 cmake --preset asan >/dev/null
