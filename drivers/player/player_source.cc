@@ -5,6 +5,8 @@
 #include <cstdio>
 #include <thread>
 
+#include "drivers/address_options.h"
+
 namespace sepadj::drivers {
 
 Status PlayerOptions::Validate() const {
@@ -22,44 +24,37 @@ Result<PlayerOptions> ParsePlayerAddress(const std::string& address) {
   const std::size_t q = address.find('?');
   o.directory = address.substr(0, q);
   if (q != std::string::npos) {
-    std::string rest = address.substr(q + 1);
-    std::size_t start = 0;
-    while (start <= rest.size()) {
-      const std::size_t amp = std::min(rest.find('&', start), rest.size());
-      const std::string item = rest.substr(start, amp - start);
-      start = amp + 1;
-      if (item.empty()) continue;
-      const std::size_t eq = item.find('=');
-      const std::string key = item.substr(0, eq);
-      const std::string value = eq == std::string::npos ? "1" : item.substr(eq + 1);
-      auto number = [&](double& out) {
-        auto [p, ec] = std::from_chars(value.data(), value.data() + value.size(), out);
-        return ec == std::errc() && p == value.data() + value.size();
-      };
-      const std::string where = "player:" + address + ": ";
-      if (key == "camera") {
-        o.camera = value;
-      } else if (key == "pace") {
-        if (value == "recorded") {
-          o.pace = PlayerOptions::Pace::kRecorded;
-        } else if (value == "fast") {
-          o.pace = PlayerOptions::Pace::kFast;
-        } else {
-          return Error{where + "pace \"" + value + "\": expected recorded or fast"};
-        }
-      } else if (key == "loop") {
-        o.loop = value != "0";
-      } else if (key == "speed") {
-        if (!number(o.speed)) return Error{where + "speed \"" + value + "\" is not a number"};
-      } else if (key == "start_s") {
-        if (!number(o.start_offset_s)) {
-          return Error{where + "start_s \"" + value + "\" is not a number"};
-        }
-      } else {
-        return Error{where + "unknown option \"" + key +
-                     "\" (known: camera, pace, speed, loop, start_s)"};
-      }
-    }
+    const std::string where = "player:" + address + ": ";
+    Status parsed = ForEachAddressOption(
+        std::string_view(address).substr(q + 1),
+        [&](const std::string& key, const std::string& value) -> Status {
+          if (key == "camera") {
+            o.camera = value;
+          } else if (key == "pace") {
+            if (value == "recorded") {
+              o.pace = PlayerOptions::Pace::kRecorded;
+            } else if (value == "fast") {
+              o.pace = PlayerOptions::Pace::kFast;
+            } else {
+              return Error{where + "pace \"" + value + "\": expected recorded or fast"};
+            }
+          } else if (key == "loop") {
+            o.loop = value != "0";
+          } else if (key == "speed") {
+            if (!ParseAddressNumber(value, &o.speed)) {
+              return Error{where + "speed \"" + value + "\" is not a number"};
+            }
+          } else if (key == "start_s") {
+            if (!ParseAddressNumber(value, &o.start_offset_s)) {
+              return Error{where + "start_s \"" + value + "\" is not a number"};
+            }
+          } else {
+            return Error{where + "unknown option \"" + key +
+                         "\" (known: camera, pace, speed, loop, start_s)"};
+          }
+          return Status::Ok();
+        });
+    if (!parsed.ok()) return Error{parsed.message()};
   }
   if (Status s = o.Validate(); !s.ok()) return Error{s.message()};
   return o;

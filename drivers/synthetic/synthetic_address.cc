@@ -1,10 +1,10 @@
 #include "drivers/synthetic/synthetic_address.h"
 
-#include <charconv>
 #include <cmath>
 #include <vector>
 
 #include "core/sim/moving_scene.h"
+#include "drivers/address_options.h"
 
 namespace sepadj::drivers {
 
@@ -15,40 +15,34 @@ Result<SyntheticOptions> ParseSyntheticAddress(const std::string& address) {
   if (id.empty()) id = "synthetic";
   double width = 640, height = 480, targets = 20, rate = 30, seed = 1, frames = 0, fast = 0;
   if (q != std::string::npos) {
-    const std::string rest = address.substr(q + 1);
-    std::size_t start = 0;
-    while (start <= rest.size()) {
-      const std::size_t amp = std::min(rest.find('&', start), rest.size());
-      const std::string item = rest.substr(start, amp - start);
-      start = amp + 1;
-      if (item.empty()) continue;
-      const std::size_t eq = item.find('=');
-      const std::string key = item.substr(0, eq);
-      const std::string value = eq == std::string::npos ? "1" : item.substr(eq + 1);
-      double number = 0;
-      auto [p, ec] = std::from_chars(value.data(), value.data() + value.size(), number);
-      if (ec != std::errc() || p != value.data() + value.size() || !(number >= 0)) {
-        return Error{where + key + " \"" + value + "\": expected a number >= 0"};
-      }
-      if (key == "width") {
-        width = number;
-      } else if (key == "height") {
-        height = number;
-      } else if (key == "targets") {
-        targets = number;
-      } else if (key == "rate") {
-        rate = number;
-      } else if (key == "seed") {
-        seed = number;
-      } else if (key == "frames") {
-        frames = number;
-      } else if (key == "fast") {
-        fast = number;
-      } else {
-        return Error{where + "unknown option \"" + key +
-                     "\" (valid: width, height, targets, rate, seed, frames, fast)"};
-      }
-    }
+    Status parsed = ForEachAddressOption(
+        std::string_view(address).substr(q + 1),
+        [&](const std::string& key, const std::string& value) -> Status {
+          double number = 0;
+          if (!ParseAddressNumber(value, &number) || !(number >= 0)) {
+            return Error{where + key + " \"" + value + "\": expected a number >= 0"};
+          }
+          if (key == "width") {
+            width = number;
+          } else if (key == "height") {
+            height = number;
+          } else if (key == "targets") {
+            targets = number;
+          } else if (key == "rate") {
+            rate = number;
+          } else if (key == "seed") {
+            seed = number;
+          } else if (key == "frames") {
+            frames = number;
+          } else if (key == "fast") {
+            fast = number;
+          } else {
+            return Error{where + "unknown option \"" + key +
+                         "\" (valid: width, height, targets, rate, seed, frames, fast)"};
+          }
+          return Status::Ok();
+        });
+    if (!parsed.ok()) return Error{parsed.message()};
   }
   if (width < 64 || height < 64 || width > 8192 || height > 8192) {
     return Error{where + "width and height must be 64..8192"};

@@ -111,6 +111,30 @@ void ExpectContent(const Frame& f) {
   EXPECT_EQ(wrong, 0) << f.camera_id << " sequence " << f.sequence;
 }
 
+TEST(PlayerAddress, OptionsAndTheirErrors) {
+  Result<PlayerOptions> o =
+      ParsePlayerAddress("/rec?camera=c1&pace=recorded&loop&speed=2&start_s=1.5");
+  ASSERT_TRUE(o.ok()) << o.error().message;
+  EXPECT_EQ(o->directory, "/rec");
+  EXPECT_EQ(o->camera, "c1");
+  EXPECT_EQ(o->pace, PlayerOptions::Pace::kRecorded);
+  EXPECT_TRUE(o->loop);  // a bare key is key=1
+  EXPECT_EQ(o->speed, 2.0);
+  EXPECT_EQ(o->start_offset_s, 1.5);
+  Result<PlayerOptions> pace = ParsePlayerAddress("/rec?pace=slow");
+  ASSERT_FALSE(pace.ok());
+  EXPECT_EQ(pace.error().message,
+            "player:/rec?pace=slow: pace \"slow\": expected recorded or fast");
+  Result<PlayerOptions> speed = ParsePlayerAddress("/rec?speed=2x");
+  ASSERT_FALSE(speed.ok());
+  EXPECT_EQ(speed.error().message, "player:/rec?speed=2x: speed \"2x\" is not a number");
+  Result<PlayerOptions> unknown = ParsePlayerAddress("/rec?&colour=1");
+  ASSERT_FALSE(unknown.ok());
+  EXPECT_EQ(unknown.error().message,
+            "player:/rec?&colour=1: unknown option \"colour\" (known: camera, pace, speed, loop, "
+            "start_s)");
+}
+
 TEST(Recording, ManifestDescribesTheCameras) {
   const fs::path dir = TempDir("manifest");
   WriteRecording(dir, 5);
