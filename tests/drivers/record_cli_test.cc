@@ -35,6 +35,15 @@ fs::path TempDir(const std::string& name) {
   return dir;
 }
 
+// `sepadj info DIR --json [--verify]`: its JSON, null when it failed.
+nlohmann::json InfoJson(const fs::path& dir, bool verify) {
+  CliRun info = Cli("info " + dir.string() + " --json" + (verify ? " --verify" : ""));
+  EXPECT_EQ(info.exit_code, 0) << info.out;
+  const size_t brace = info.out.find('{');
+  if (info.exit_code != 0 || brace == std::string::npos) return nullptr;
+  return nlohmann::json::parse(info.out.substr(brace));
+}
+
 TEST(RecordCli, RecordsTwoFakeCamerasAndInfoDescribesThem) {
   const fs::path dir = TempDir("two");
   CliRun rec =
@@ -42,9 +51,8 @@ TEST(RecordCli, RecordsTwoFakeCamerasAndInfoDescribesThem) {
           "--frame-rate 100 -o " +
           dir.string());
   ASSERT_EQ(rec.exit_code, 0) << rec.out;
-  CliRun info = Cli("info " + dir.string() + " --json");
-  ASSERT_EQ(info.exit_code, 0) << info.out;
-  const nlohmann::json j = nlohmann::json::parse(info.out);
+  const nlohmann::json j = InfoJson(dir, false);
+  ASSERT_FALSE(j.is_null());
   ASSERT_EQ(j["cameras"].size(), 2u);
   EXPECT_EQ(j["cameras"][0]["id"], "GV01");
   EXPECT_EQ(j["cameras"][1]["id"], "GV02");
@@ -101,9 +109,8 @@ TEST(RecordCli, ConfigRecordsEveryCameraOfTheCell) {
   CliRun run = Cli("record --config " + std::string(SEPADJ_SOURCE_DIR) +
                    "/config/demo.yaml --frames 6 -o " + dir.string());
   ASSERT_EQ(run.exit_code, 0) << run.out;
-  CliRun info = Cli("info " + dir.string() + " --json --verify");
-  ASSERT_EQ(info.exit_code, 0) << info.out;
-  const nlohmann::json j = nlohmann::json::parse(info.out.substr(info.out.find('{')));
+  const nlohmann::json j = InfoJson(dir, true);
+  ASSERT_FALSE(j.is_null());
   ASSERT_EQ(j.at("cameras").size(), 4u);
   for (size_t i = 0; i < 4; ++i) {
     const nlohmann::json& c = j.at("cameras")[i];
@@ -125,9 +132,8 @@ TEST(RecordCli, SyntheticCameraByAddress) {
           "--frames 5 -o " +
           dir.string());
   ASSERT_EQ(run.exit_code, 0) << run.out;
-  CliRun info = Cli("info " + dir.string() + " --json --verify");
-  ASSERT_EQ(info.exit_code, 0) << info.out;
-  const nlohmann::json j = nlohmann::json::parse(info.out.substr(info.out.find('{')));
+  const nlohmann::json j = InfoJson(dir, true);
+  ASSERT_FALSE(j.is_null());
   ASSERT_EQ(j.at("cameras").size(), 1u);
   EXPECT_EQ(j.at("cameras")[0].at("id"), "look");
   EXPECT_EQ(j.at("cameras")[0].at("frames"), 5);
