@@ -66,7 +66,9 @@ foreach(src ${SEPADJ_TEST_SOURCES})
     # discovering each other's participants on loopback all the same.
     list(APPEND properties RESOURCE_LOCK sepadj_dds)
   endif()
-  if(group STREQUAL "drivers")
+  if(group STREQUAL "drivers" OR name MATCHES "^aravis_gv_")
+    # Aravis and GLib keep process-lifetime allocations (also in a sepadjd
+    # these tests start).
     list(APPEND properties ENVIRONMENT
          "LSAN_OPTIONS=suppressions=${CMAKE_CURRENT_SOURCE_DIR}/drivers/lsan.supp:print_suppressions=0")
   endif()

@@ -75,6 +75,8 @@ struct DriverSettings {
   double noise_px = 0.02;              // synthetic: centroid noise of the network-based
                                        // frame pipeline, px (the rendered source takes
                                        // its noise from scene:)
+
+  bool operator==(const DriverSettings&) const = default;
 };
 
 struct CameraConfig {

@@ -21,9 +21,12 @@
 //   STATUS=...   every second: frame rate, targets measured, sigma0
 //   WATCHDOG=1   at half the WatchdogSec interval, only while frame sets
 //                were solved within that half interval
-//   RELOADING=1  on SIGHUP: the file is re-read; valid solver settings apply
-//                from the next frame, an invalid file is rejected (logged)
-//                and the old settings kept; then READY=1 again
+//   RELOADING=1  on SIGHUP: the file is re-read; valid solver and detection
+//                settings apply from the next frame set, a camera whose
+//                driver settings changed is re-opened (the others go on
+//                measuring); an invalid file, or one that changes what
+//                needs a restart (the cameras, a calibration), is rejected
+//                (logged) and the old settings kept; then READY=1 again
 //   STOPPING=1   on SIGTERM / SIGINT: the queue is drained, a final status
 //                (state stopping) published, exit 0
 // Signals are blocked in every thread and taken synchronously by the main
@@ -43,6 +46,7 @@
 #include <memory>
 #include <string>
 #include <thread>
+#include <vector>
 
 #include "daemon/config/cell_config.h"
 #include "daemon/output/cell_sinks.h"
@@ -287,12 +291,25 @@ int Run(const Args& args) {
       notifier.Reloading();
       Result<config::CellConfig> reloaded = config::LoadCellConfig(args.config_path);
       Status applied = Status::Ok();
+      std::vector<int> changed;  // cameras to re-open
       if (!reloaded.ok()) {
         applied = Status(reloaded.error());
       } else {
-        applied =
-            bridge ? bridge->SetSolver(reloaded->solver) : runner->SetSolver(reloaded->solver);
+        // Checked first: a change that needs a restart rejects the whole file.
+        if (runner) {
+          Result<std::vector<int>> c = runner->ChangedCameras(*reloaded);
+          if (c.ok()) {
+            changed = std::move(c.value());
+          } else {
+            applied = Status(c.error());
+          }
+        }
+        if (applied.ok()) {
+          applied =
+              bridge ? bridge->SetSolver(reloaded->solver) : runner->SetSolver(reloaded->solver);
+        }
         if (applied.ok() && runner) applied = runner->SetDetection(*reloaded);
+        if (applied.ok() && runner) applied = runner->ReopenCameras(*reloaded, changed);
       }
       if (!applied.ok()) {
         spdlog::error("sepadjd: reload rejected, keeping the running configuration:\n{}",
@@ -301,7 +318,10 @@ int Run(const Args& args) {
         cell.solver = reloaded->solver;
         cell.logging = reloaded->logging;
         SetLogLevel(cell.logging.level);
-        spdlog::info("sepadjd: configuration reloaded (solver, detection, logging)");
+        std::string reopened;
+        for (int j : changed) reopened += (reopened.empty() ? "" : ", ") + camera_ids[j];
+        spdlog::info("sepadjd: configuration reloaded (solver, detection, logging{}{})",
+                     reopened.empty() ? "" : "; re-opening cameras ", reopened);
       }
       notifier.Ready();
     }

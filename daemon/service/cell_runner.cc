@@ -125,6 +125,21 @@ ImageView ViewOf(const drivers::Frame& f) {
   return v;
 }
 
+// What differs between two calibrations of one camera ("" when none).
+std::string CalibrationChange(const sepadj::Camera& a, const sepadj::Camera& b) {
+  if (a.width != b.width || a.height != b.height) return "image size";
+  if (a.intrinsics.model != b.intrinsics.model || a.intrinsics.values != b.intrinsics.values ||
+      a.intrinsics.pixel_size_mm != b.intrinsics.pixel_size_mm ||
+      a.adjust_intrinsics != b.adjust_intrinsics || a.intrinsics_group != b.intrinsics_group) {
+    return "calibration";
+  }
+  if (a.cam_from_world.rotation != b.cam_from_world.rotation ||
+      a.cam_from_world.translation != b.cam_from_world.translation) {
+    return "starting pose";
+  }
+  return "";
+}
+
 }  // namespace
 
 Result<std::vector<CellSource>> MakeCellSources(const config::CellConfig& cell,
@@ -232,7 +247,22 @@ struct CellRunner::Camera {
   std::atomic<bool> ok{false}, ended{false};
   std::atomic<uint64_t> frames{0}, dropped{0}, errors{0};
   std::atomic<int64_t> last_frame_ns{0};
+  std::atomic<uint64_t> reopened{0}, reopen_failures{0};
   int64_t last_error_log_ns = 0;
+  // The running settings (SIGHUP compares with them; config_mutex).
+  mutable std::mutex config_mutex;
+  config::CameraConfig config;
+  // A re-open waiting for the camera thread (reopen_mutex, which the camera
+  // thread only try_locks).
+  std::mutex reopen_mutex;
+  std::unique_ptr<CellRunner::Reopen> reopen;
+  std::atomic<bool> reopen_pending{false};
+};
+
+struct CellRunner::Reopen {
+  CellSource next;      // the new settings
+  CellSource fallback;  // the running ones, should the new fail
+  config::CameraConfig config;
 };
 
 Result<std::unique_ptr<CellRunner>> CellRunner::Create(const config::CellConfig& cell,
@@ -248,6 +278,7 @@ Result<std::unique_ptr<CellRunner>> CellRunner::Create(const config::CellConfig&
     r->camera_ids_.push_back(c.id);
   }
   r->models_ = cameras;
+  r->cell_ = cell;
   const std::vector<CellTarget> targets = TargetsFromCell(cell);
   r->targets_ = targets.size();
   Result<std::unique_ptr<MeasurementPipeline>> pipeline =
@@ -286,6 +317,7 @@ Result<std::unique_ptr<CellRunner>> CellRunner::Create(const config::CellConfig&
   for (CellSource& source : *sources) {
     auto cam = std::make_unique<Camera>();
     cam->id = source.id;
+    cam->config = cell.cameras[r->cameras_.size()];
     cam->spec = std::move(source);
     cam->returned = std::make_unique<SpscRing<drivers::Frame>>(r->slots_per_camera_);
     cam->held.resize(r->slots_per_camera_);
@@ -341,6 +373,8 @@ std::vector<CameraCounters> CellRunner::Counters() const {
     c.frames = cam->frames.load();
     c.dropped = cam->dropped.load();
     c.errors = cam->errors.load();
+    c.reopened = cam->reopened.load();
+    c.reopen_failures = cam->reopen_failures.load();
     out.push_back(c);
   }
   return out;
@@ -377,28 +411,186 @@ Status CellRunner::SetDetection(const config::CellConfig& cell) {
   return Status::Ok();  // `old` is freed here, off the frame path
 }
 
+Result<std::vector<int>> CellRunner::ChangedCameras(const config::CellConfig& cell) const {
+  std::vector<int> changed;
+  std::string problems;
+  if (cell.cameras.size() != cameras_.size()) {
+    return Error{cell.source + ": the cell has " + std::to_string(cell.cameras.size()) +
+                 " cameras, the running one " + std::to_string(cameras_.size()) +
+                 ": adding or removing cameras needs a restart of the service"};
+  }
+  for (size_t j = 0; j < cameras_.size(); ++j) {
+    const config::CameraConfig& next = cell.cameras[j];
+    if (next.id != camera_ids_[j]) {
+      problems += "\n  cameras[" + std::to_string(j) + "]: camera " + next.id + " where " +
+                  camera_ids_[j] + " runs: renaming or reordering cameras needs a restart";
+      continue;
+    }
+    const std::string change = CalibrationChange(next.camera, models_[j]);
+    if (!change.empty()) {
+      problems += "\n  camera " + next.id + ": its " + change +
+                  " changed: the measurement network is built on it, restart the service "
+                  "to apply it";
+      continue;
+    }
+    std::lock_guard<std::mutex> lock(cameras_[j]->config_mutex);
+    const config::CameraConfig& running = cameras_[j]->config;
+    if (next.driver != running.driver || !(next.settings == running.settings)) {
+      changed.push_back(static_cast<int>(j));
+    }
+  }
+  if (!problems.empty()) return Error{cell.source + ":" + problems};
+  if (!options_.replay_recording.empty()) changed.clear();  // every camera plays the recording
+  return changed;
+}
+
+Status CellRunner::ReopenCameras(const config::CellConfig& cell, const std::vector<int>& cameras) {
+  if (cameras.empty()) return Status::Ok();
+  RunnerOptions source_options = options_;
+  source_options.buffer_count = slots_per_camera_ + 2;
+  Result<std::vector<CellSource>> next = MakeCellSources(cell, source_options);
+  if (!next.ok()) return Status(next.error());
+  config::CellConfig running = cell_;
+  for (size_t j = 0; j < cameras_.size(); ++j) {
+    std::lock_guard<std::mutex> lock(cameras_[j]->config_mutex);
+    running.cameras[j] = cameras_[j]->config;
+  }
+  Result<std::vector<CellSource>> fallback = MakeCellSources(running, source_options);
+  if (!fallback.ok()) return Status(fallback.error());
+  for (int j : cameras) {
+    auto job = std::make_unique<Reopen>();
+    job->next = std::move((*next)[j]);
+    job->fallback = std::move((*fallback)[j]);
+    job->config = cell.cameras[j];
+    Camera& cam = *cameras_[j];
+    std::lock_guard<std::mutex> lock(cam.reopen_mutex);
+    cam.reopen = std::move(job);  // a re-open not yet taken is superseded
+    cam.reopen_pending.store(true);
+  }
+  return Status::Ok();
+}
+
+bool CellRunner::ReplaceSource(Camera& cam, int j, CellSource next, bool fallback) {
+  cam.spec.source->Close();
+  cam.spec = std::move(next);
+  cam.ended.store(false);
+  cam.last_frame_ns.store(SteadyNs());
+  Status s = OpenCellSource(&cam.spec, models_[j]);
+  if (s.ok()) s = cam.spec.source->Start();
+  if (!s.ok()) {
+    cam.spec.source->Close();
+    spdlog::error("camera {}: {}{}", cam.id,
+                  fallback ? "cannot re-open with the running settings: "
+                           : "the new settings failed, back to the running ones: ",
+                  s.message());
+    return false;
+  }
+  spdlog::info("camera {}: re-opened{}", cam.id,
+               fallback ? " with the running settings" : " with the new settings");
+  return true;
+}
+
 void CellRunner::CameraLoop(int j) noexcept {
   Camera& cam = *cameras_[j];
-  drivers::FrameSource& src = *cam.spec.source;
   const int64_t timeout_ns = static_cast<int64_t>(options_.camera_timeout_s * 1e9);
   drivers::Frame back;
+  // Frames in the pipeline's hands (pushed, not yet back): a source is
+  // closed only when none is out, its pool owns their buffers.
+  uint64_t outstanding = 0;
   auto release_returned = [&] {
-    while (cam.returned->Pop(&back)) back.Release();
+    while (cam.returned->Pop(&back)) {
+      back.Release();
+      --outstanding;
+    }
+  };
+  // Re-open (SIGHUP): off the frame path, so this may allocate and log.
+  bool streaming = true;
+  std::optional<CellSource> retry;  // running settings, when re-opening them failed
+  int64_t next_retry_ns = 0;
+  // In a second, a new source with the running settings.
+  auto schedule_retry = [&] {
+    next_retry_ns = SteadyNs() + 1'000'000'000;
+    retry.reset();
+    config::CellConfig one = cell_;
+    {
+      std::lock_guard<std::mutex> lock(cam.config_mutex);
+      one.cameras = {cam.config};
+    }
+    RunnerOptions source_options = options_;
+    source_options.buffer_count = slots_per_camera_ + 2;
+    Result<std::vector<CellSource>> s = MakeCellSources(one, source_options);
+    if (s.ok()) {
+      retry.emplace(std::move(s->front()));
+    } else {
+      spdlog::error("camera {}: {}", cam.id, s.error().message);
+    }
+  };
+  auto reopen = [&](std::unique_ptr<Reopen> job) {
+    cam.ok.store(false);
+    (void)cam.spec.source->Stop();
+    const int64_t give_up = SteadyNs() + 5'000'000'000;
+    while (outstanding > 0 && !stop_cameras_.load() && SteadyNs() < give_up) {
+      release_returned();
+      std::this_thread::sleep_for(std::chrono::milliseconds(1));
+    }
+    if (outstanding > 0) {
+      spdlog::error("camera {}: re-open abandoned: {} frames still in the pipeline", cam.id,
+                    outstanding);
+      cam.reopen_failures.fetch_add(1);
+      streaming = cam.spec.source->Start().ok();
+      return;
+    }
+    if (ReplaceSource(cam, j, std::move(job->next), false)) {
+      std::lock_guard<std::mutex> lock(cam.config_mutex);
+      cam.config = job->config;
+      cam.reopened.fetch_add(1);
+      streaming = true;
+      return;
+    }
+    cam.reopen_failures.fetch_add(1);
+    streaming = ReplaceSource(cam, j, std::move(job->fallback), true);
+    if (!streaming) schedule_retry();
   };
   while (!stop_cameras_.load(std::memory_order_relaxed)) {
     release_returned();
+    if (cam.reopen_pending.load(std::memory_order_relaxed)) {
+      std::unique_ptr<Reopen> job;
+      if (std::unique_lock<std::mutex> lock(cam.reopen_mutex, std::try_to_lock); lock.owns_lock()) {
+        job = std::move(cam.reopen);
+        cam.reopen_pending.store(false);
+      }
+      if (job) {
+        reopen(std::move(job));
+        continue;
+      }
+    }
+    if (!streaming) {
+      if (SteadyNs() >= next_retry_ns) {
+        if (retry) streaming = ReplaceSource(cam, j, std::move(*retry), true);
+        retry.reset();
+        if (!streaming) schedule_retry();
+      }
+      std::this_thread::sleep_for(std::chrono::milliseconds(10));
+      continue;
+    }
     if (cam.ended.load(std::memory_order_relaxed)) {
       std::this_thread::sleep_for(std::chrono::milliseconds(1));
       continue;
     }
-    drivers::FrameResult r = src.Next(drivers::DeadlineIn(std::chrono::milliseconds(50)));
+    // The source may be replaced (re-open): never held by reference.
+    drivers::FrameResult r =
+        cam.spec.source->Next(drivers::DeadlineIn(std::chrono::milliseconds(50)));
     const int64_t now = SteadyNs();
     if (r.ok()) {
       drivers::Frame frame = r.take();
       cam.frames.fetch_add(1, std::memory_order_relaxed);
       cam.last_frame_ns.store(now, std::memory_order_relaxed);
       cam.ok.store(true, std::memory_order_relaxed);
-      while (!cam.to_pipeline.Push(std::move(frame))) {
+      for (;;) {
+        if (cam.to_pipeline.Push(std::move(frame))) {
+          ++outstanding;
+          break;
+        }
         if (!options_.lossless || stop_cameras_.load(std::memory_order_relaxed)) {
           cam.dropped.fetch_add(1, std::memory_order_relaxed);
           break;  // `frame` is released here
@@ -436,6 +628,9 @@ void CellRunner::CameraLoop(int j) noexcept {
     }
   }
   release_returned();
+  // The pipeline thread has ended (Stop joins it first): frames it never
+  // took are released here, before the source (and its pool) is closed.
+  while (cam.to_pipeline.Pop(&back)) back.Release();
 }
 
 void CellRunner::ReturnFrame(int handle) noexcept {

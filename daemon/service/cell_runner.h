@@ -91,10 +91,12 @@ Status OpenCellSource(CellSource* source, const sepadj::Camera& model);
 struct CameraCounters {
   bool ok = false;
   bool ended = false;
-  uint64_t frames = 0;   // delivered by the source
-  uint64_t dropped = 0;  // ring full (live)
-  uint64_t errors = 0;   // corrupt frames, other source errors
-  uint64_t lost = 0;     // the source's own count
+  uint64_t frames = 0;           // delivered by the source
+  uint64_t dropped = 0;          // ring full (live)
+  uint64_t errors = 0;           // corrupt frames, other source errors
+  uint64_t lost = 0;             // the source's own count
+  uint64_t reopened = 0;         // re-opened with new settings (SIGHUP)
+  uint64_t reopen_failures = 0;  // new settings that failed (running ones kept)
 };
 
 class CellRunner {
@@ -134,13 +136,34 @@ class CellRunner {
   // next frame set; no frame is dropped.
   Status SetDetection(const config::CellConfig& cell);
 
+  // SIGHUP, cameras: the cameras whose driver or driver settings differ in
+  // `cell` from the running ones. The camera list (ids, order) and each
+  // camera's calibration, image size and starting pose must be unchanged:
+  // the pipeline's network is built on them, so changing them needs a
+  // restart (an error naming the camera and what changed). Replaying a
+  // recording: none (every camera plays the recording).
+  Result<std::vector<int>> ChangedCameras(const config::CellConfig& cell) const;
+  // Re-opens these cameras with their settings in `cell`, each on its own
+  // thread; returns once the new sources are made (not yet opened). The
+  // camera stops, its frames come back from the pipeline, its source is
+  // closed and the new one opened, configured and started; meanwhile it
+  // is not ok and the other cameras go on measuring. When the new settings
+  // fail (refused, camera not answering) the error is logged and the
+  // camera goes back to its running settings (retried every second while
+  // that fails: the camera is then lost).
+  Status ReopenCameras(const config::CellConfig& cell, const std::vector<int>& cameras);
+
   const std::vector<std::string>& camera_ids() const { return camera_ids_; }
   size_t max_targets() const { return targets_; }
 
  private:
   struct Camera;
   CellRunner() = default;
+  struct Reopen;
   void CameraLoop(int j) noexcept;
+  // On camera j's thread: replaces its source; false when it has none
+  // streaming afterwards (to be retried with cam.retry).
+  bool ReplaceSource(Camera& cam, int j, CellSource next, bool fallback);
   void PipelineLoop() noexcept;
   void ProcessSet(const FrameSet& set, int64_t now_ns) noexcept;
   void ReturnFrame(int handle) noexcept;
@@ -171,6 +194,7 @@ class CellRunner {
   DetectorOptions pending_detector_options_;
   bool detectors_pending_ = false;
   std::vector<sepadj::Camera> models_;  // the cameras as the pipeline was made
+  config::CellConfig cell_;             // as started; cameras: see Camera::config
   SyncStats sync_stats_;                // copied under mailbox_mutex_ by the pipeline thread
 };
 

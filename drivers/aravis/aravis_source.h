@@ -52,7 +52,10 @@ struct AravisOptions {
   std::string address;
   bool packet_socket = false;  // true needs CAP_NET_RAW
   int initial_backoff_ms = 100;
-  int max_backoff_ms = 5000;
+  // At most this long between attempts: a camera that comes back is
+  // streaming again within about a second (a GVCP attempt is one unicast
+  // packet to its address).
+  int max_backoff_ms = 1000;
 };
 
 Result<std::unique_ptr<FrameSource>> CreateAravisSource(const std::string& address);

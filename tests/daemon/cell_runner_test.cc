@@ -2,6 +2,9 @@
 // pipeline. Every recorded frame set is processed once and in order, the
 // results agree with the renderer's truth, and a camera whose frames are
 // damaged drops out of those sets (flagged) while the others measure.
+// SIGHUP's camera changes: what needs a restart is refused by name, a
+// changed camera is re-opened while the others go on, and settings that
+// fail put the running ones back.
 #include "daemon/service/cell_runner.h"
 
 #include <gtest/gtest.h>
@@ -143,6 +146,117 @@ TEST(CellRunner, RefusesACalibrationForAnotherImageSize) {
   ASSERT_FALSE(s.ok());
   EXPECT_EQ(s.message(),
             "camera cam1: the source delivers 640x480 frames, the calibration is for 800x480");
+  fs::remove_all(dir);
+}
+
+// Waits (at most 60 s, a bound against hanging) until `done` holds.
+template <class F>
+bool WaitUntil(F done) {
+  const auto give_up = std::chrono::steady_clock::now() + std::chrono::seconds(60);
+  while (!done()) {
+    if (std::chrono::steady_clock::now() > give_up) return false;
+    std::this_thread::sleep_for(std::chrono::milliseconds(10));
+  }
+  return true;
+}
+
+TEST(CellRunner, CameraChangesThatNeedARestartAreRefusedByName) {
+  const testing::Cell cell = testing::MakeCell();
+  const fs::path dir = TempDir("changes");
+  const testing::CellRecording rec = testing::WriteCellRecording(cell, 1, (dir / "rec").string());
+  auto config = config::ParseCellConfig(
+      testing::CellYaml(cell, rec.directory, "recorded", 0.01, nullptr, kExtra), "cell.yaml",
+      dir.string());
+  ASSERT_TRUE(config.ok()) << config.error().message;
+  auto runner = service::CellRunner::Create(*config, {});
+  ASSERT_TRUE(runner.ok()) << runner.error().message;
+
+  auto same = (*runner)->ChangedCameras(*config);
+  ASSERT_TRUE(same.ok()) << same.error().message;
+  EXPECT_TRUE(same->empty());
+
+  config::CellConfig changed = *config;
+  changed.cameras[2].settings.pace = "max";
+  auto one = (*runner)->ChangedCameras(changed);
+  ASSERT_TRUE(one.ok()) << one.error().message;
+  EXPECT_EQ(*one, std::vector<int>{2});
+
+  config::CellConfig recalibrated = *config;
+  recalibrated.cameras[1].camera.intrinsics[opencv_index::kFx] += 1;
+  recalibrated.cameras[3].id = "cam9";
+  auto refused = (*runner)->ChangedCameras(recalibrated);
+  ASSERT_FALSE(refused.ok());
+  EXPECT_EQ(refused.error().message,
+            "cell.yaml:\n"
+            "  camera cam1: its calibration changed: the measurement network is built on it, "
+            "restart the service to apply it\n"
+            "  cameras[3]: camera cam9 where cam3 runs: renaming or reordering cameras needs a "
+            "restart");
+
+  config::CellConfig fewer = *config;
+  fewer.cameras.pop_back();
+  auto removed = (*runner)->ChangedCameras(fewer);
+  ASSERT_FALSE(removed.ok());
+  EXPECT_EQ(removed.error().message,
+            "cell.yaml: the cell has 3 cameras, the running one 4: adding or removing cameras "
+            "needs a restart of the service");
+  fs::remove_all(dir);
+}
+
+TEST(CellRunner, ReopensAChangedCameraWhileTheOthersMeasure) {
+  const testing::Cell cell = testing::MakeCell();
+  const fs::path dir = TempDir("reopen");
+  testing::RecordingOptions ro;
+  ro.rate_hz = 20;
+  const testing::CellRecording rec =
+      testing::WriteCellRecording(cell, 120, (dir / "rec").string(), ro);
+  auto config = config::ParseCellConfig(
+      testing::CellYaml(cell, rec.directory, "recorded", 0.01, nullptr, kExtra), "cell.yaml",
+      dir.string());
+  ASSERT_TRUE(config.ok()) << config.error().message;
+  auto created = service::CellRunner::Create(*config, {});
+  ASSERT_TRUE(created.ok()) << created.error().message;
+  service::CellRunner& runner = **created;
+  ASSERT_TRUE(runner.Start(nullptr).ok());
+  ASSERT_TRUE(WaitUntil([&] { return runner.frame_sets() >= 5; }));
+
+  // Settings that fail on opening (the recording is gone): logged, the
+  // running ones are put back and the camera delivers again.
+  config::CellConfig broken = *config;
+  broken.cameras[1].settings.recording = (dir / "gone").string();
+  auto c = runner.ChangedCameras(broken);
+  ASSERT_TRUE(c.ok()) << c.error().message;
+  ASSERT_EQ(*c, std::vector<int>{1});
+  ASSERT_TRUE(runner.ReopenCameras(broken, *c).ok());
+  ASSERT_TRUE(WaitUntil([&] { return runner.Counters()[1].reopen_failures == 1; }));
+  uint64_t frames = runner.Counters()[1].frames;
+  EXPECT_TRUE(WaitUntil([&] { return runner.Counters()[1].frames >= frames + 5; }));
+  EXPECT_EQ(runner.Counters()[1].reopened, 0u);
+  // Still the running settings: nothing changed to re-open.
+  auto unchanged = runner.ChangedCameras(*config);
+  ASSERT_TRUE(unchanged.ok());
+  EXPECT_TRUE(unchanged->empty());
+
+  // New settings that work: the camera is re-opened (its recording plays
+  // from the start, as fast as it can be read) and delivers; the other
+  // cameras' frames flowed meanwhile.
+  config::CellConfig faster = *config;
+  faster.cameras[1].settings.pace = "max";
+  c = runner.ChangedCameras(faster);
+  ASSERT_TRUE(c.ok());
+  ASSERT_EQ(*c, std::vector<int>{1});
+  const uint64_t others = runner.Counters()[0].frames;
+  ASSERT_TRUE(runner.ReopenCameras(faster, *c).ok());
+  ASSERT_TRUE(WaitUntil([&] { return runner.Counters()[1].reopened == 1; }));
+  frames = runner.Counters()[1].frames;
+  EXPECT_TRUE(WaitUntil([&] { return runner.Counters()[1].frames >= frames + 20; }));
+  EXPECT_GT(runner.Counters()[0].frames, others);
+  EXPECT_EQ(runner.Counters()[1].reopen_failures, 1u);
+  // The new settings are the running ones now.
+  auto after = runner.ChangedCameras(faster);
+  ASSERT_TRUE(after.ok());
+  EXPECT_TRUE(after->empty());
+  runner.Stop();
   fs::remove_all(dir);
 }
 

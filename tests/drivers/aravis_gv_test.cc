@@ -27,45 +27,14 @@
 #include "drivers/player/recorder.h"
 #include "drivers/player/recording_info.h"
 #include "drivers/registry.h"
+#include "tests/support/fake_gv_camera.h"
 
 namespace sepadj::drivers {
 namespace {
 
 using std::chrono::seconds;
 
-class FakeGvCamera {
- public:
-  explicit FakeGvCamera(int lost_packets_per_thousand = 0) : loss_(lost_packets_per_thousand) {
-    Start();
-  }
-  ~FakeGvCamera() { Kill(); }
-
-  void Start() {
-    pid_ = ::fork();
-    if (pid_ == 0) {
-      ::prctl(PR_SET_PDEATHSIG, SIGKILL);
-      const std::string loss = std::to_string(loss_);
-      if (loss_ > 0) {
-        ::execlp("arv-fake-gv-camera-0.8", "arv-fake-gv-camera-0.8", "-i", "127.0.0.1", "-r",
-                 loss.c_str(), static_cast<char*>(nullptr));
-      } else {
-        ::execlp("arv-fake-gv-camera-0.8", "arv-fake-gv-camera-0.8", "-i", "127.0.0.1",
-                 static_cast<char*>(nullptr));
-      }
-      std::_Exit(127);
-    }
-  }
-  void Kill() {
-    if (pid_ <= 0) return;
-    ::kill(pid_, SIGKILL);
-    ::waitpid(pid_, nullptr, 0);
-    pid_ = -1;
-  }
-
- private:
-  int loss_;
-  pid_t pid_ = -1;
-};
+using testing::FakeGvCamera;
 
 // Opens aravis:127.0.0.1, retrying while the camera process starts up.
 std::unique_ptr<FrameSource> OpenByAddress() {

@@ -23,11 +23,18 @@ namespace sepadj::test_support {
 inline std::atomic<long> g_allocations{0};
 inline std::atomic<bool> g_counting{false};
 
+// This thread's share of the count.
+inline thread_local long t_allocations = 0;
+
 inline void CountAllocation() {
   if (g_counting.load(std::memory_order_relaxed)) {
     g_allocations.fetch_add(1, std::memory_order_relaxed);
+    ++t_allocations;
   }
 }
+
+// Heap allocations the calling thread made while counting was on.
+inline long ThreadAllocations() { return t_allocations; }
 
 // Heap allocations made while it lives.
 class AllocationScope {
