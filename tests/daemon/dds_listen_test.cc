@@ -4,7 +4,9 @@
 // example (tools/python/subscribe_targets.py). Each test has its own domain
 // id; the loopback profile is set before any participant exists.
 #include <gtest/gtest.h>
+#include <signal.h>
 
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <nlohmann/json.hpp>
@@ -126,6 +128,51 @@ TEST(DdsListen, JsonLinesEqualPublishedFrames) {
   pub.queue->Stop();
   EXPECT_EQ(pub.queue->counters().written, 5u);
   EXPECT_EQ(pub.queue->counters().dropped, 0u);
+}
+
+// A subscriber that stops reading must not hold the publisher up (nor,
+// through the output queue, the measurement): a `sepadj listen` process
+// frozen with SIGSTOP (no reads, no acknowledgements) while 500 frames are
+// published at 500 Hz. None may be dropped from the output queue (its 64
+// slots would fill within 0.13 s if writes blocked), and a live reader in
+// this process gets the newest frames meanwhile.
+TEST(DdsListen, SubscriberThatStopsReadingDoesNotHoldThePublisherUp) {
+  const config::DdsConfig config = Config(84);
+  Publisher pub(config);
+  ASSERT_TRUE(pub.dds);
+  auto live = dds::DdsSubscriber::Create(config, dds::Topic::kTargets);
+  ASSERT_TRUE(live.ok()) << live.error().message;
+  ChildProcess frozen({SEPADJ_CLI, "listen", "--domain", "84", "--prefix", "sepadjtest_",
+                       "--format", "jsonl", "--count", "1000", "--timeout", "120"});
+  ASSERT_GT(frozen.pid(), 0);
+  ASSERT_TRUE(WaitFor([&] { return pub.dds->MatchedTargetReaders() >= 2; }));
+  ASSERT_TRUE(pub.queue->TryPush(MakeFrame(0, 20)));
+  // It has received one (so it is matched and reading), then freezes.
+  ASSERT_NE(frozen.ReadUntil("\"sequence\":0", 30000).find("\"sequence\":0"), std::string::npos);
+  frozen.Kill(SIGSTOP);
+  FrameOutput next = MakeFrame(1, 20);
+  auto due = std::chrono::steady_clock::now();
+  for (uint64_t seq = 1; seq <= 500; ++seq) {
+    next.sequence = seq;
+    pub.queue->TryPush(next);
+    due += std::chrono::milliseconds(2);
+    std::this_thread::sleep_until(due);
+  }
+  ASSERT_TRUE(WaitFor([&] { return pub.queue->counters().written == 501; }))
+      << "written " << pub.queue->counters().written << ", dropped "
+      << pub.queue->counters().dropped;
+  EXPECT_EQ(pub.queue->counters().dropped, 0u);
+  std::vector<dds::ReceivedFrame> got;
+  uint64_t newest = 0;
+  while (newest < 500) {
+    got.clear();
+    auto taken = (*live)->Take(5'000'000'000, &got, nullptr, nullptr);
+    ASSERT_TRUE(taken.ok() && *taken > 0) << "the live reader got nothing";
+    for (const dds::ReceivedFrame& f : got) newest = std::max(newest, f.frame.sequence);
+  }
+  frozen.Kill(SIGKILL);
+  frozen.Wait();
+  pub.queue->Stop();
 }
 
 TEST(DdsListen, CsvHasOneRowPerTarget) {
