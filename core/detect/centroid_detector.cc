@@ -6,6 +6,8 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
+#include <cstring>
+#include <limits>
 #include <numbers>
 #include <string>
 #include <type_traits>
@@ -14,6 +16,7 @@ namespace sepadj {
 namespace {
 
 constexpr int kBlock = 64;  // pixels skipped at once when their maximum is below the threshold
+constexpr int kHistogramBins = 256;  // of a tile's background samples, above their minimum
 
 std::string Num(double x) {
   char buffer[32];
@@ -185,7 +188,6 @@ CentroidDetector::CentroidDetector(const DetectorOptions& options, int width, in
   run_blob_.resize(options.max_runs);
   run_next_.resize(options.max_runs);
   // A blob's box grown by 2 holds at most this many pixels above the step.
-  region_.resize(static_cast<size_t>(4 * options.max_area_px + 1024));
   blobs_.resize(options.max_blobs);
   detections_.resize(options.max_detections);
 }
@@ -234,22 +236,52 @@ void CentroidDetector::EstimateBackground(const ImageView& frame) {
       // Median, a robust sigma from the lower half (median minus its 16th
       // percentile: targets and glints only ever add to the upper half),
       // then mean and std of the samples within 4 robust sigma of the median.
+      //
+      // The order statistics and the clipped sums come from a histogram of
+      // the samples above their minimum when everything they need lies in
+      // its first kHistogramBins - 1 bins (background noise always does; a
+      // brighter pixel only lands in the last bin, above all of them): the
+      // same figures as by selection, without sorting. Otherwise selection.
       uint16_t* smp = samples_.data();
-      std::nth_element(smp, smp + n / 2, smp + n);
-      const int median = smp[n / 2];
       const int k16 = (n * 16) / 100;
-      std::nth_element(smp, smp + k16, smp + n / 2);
-      const double robust = std::max(static_cast<double>(median - smp[k16]), 0.5);
+      int low = smp[0];
+      for (int i = 1; i < n; ++i) low = std::min<int>(low, smp[i]);
+      int32_t histogram[kHistogramBins] = {};
+      for (int i = 0; i < n; ++i) ++histogram[std::min(smp[i] - low, kHistogramBins - 1)];
+      int median = 0, p16 = 0, bin = 0, below = 0;
+      while (below + histogram[bin] <= k16) below += histogram[bin++];
+      p16 = low + bin;
+      while (below + histogram[bin] <= n / 2) below += histogram[bin++];
+      median = low + bin;
+      const bool by_histogram = bin < kHistogramBins - 1;
+      if (!by_histogram) {
+        std::nth_element(smp, smp + n / 2, smp + n);
+        median = smp[n / 2];
+        std::nth_element(smp, smp + k16, smp + n / 2);
+        p16 = smp[k16];
+      }
+      const double robust = std::max(static_cast<double>(median - p16), 0.5);
       const double half_window = std::max(4 * robust, 2.0);
       const double lo = median - half_window, hi = median + half_window;
       double sum = 0, sum2 = 0;
       int count = 0;
-      for (int i = 0; i < n; ++i) {
-        const double x = smp[i];
-        if (x >= lo && x <= hi) {
-          sum += x;
-          sum2 += x * x;
-          ++count;
+      const int first = std::max(low, static_cast<int>(std::ceil(lo)));
+      const int last = static_cast<int>(std::floor(hi));
+      if (by_histogram && last - low < kHistogramBins - 1) {
+        for (int x = first; x <= last; ++x) {
+          const int k = histogram[x - low];
+          sum += static_cast<double>(k) * x;
+          sum2 += static_cast<double>(k) * x * x;
+          count += k;
+        }
+      } else {
+        for (int i = 0; i < n; ++i) {
+          const double x = smp[i];
+          if (x >= lo && x <= hi) {
+            sum += x;
+            sum2 += x * x;
+            ++count;
+          }
         }
       }
       const size_t t = static_cast<size_t>(ty) * tiles_x_ + tx;
@@ -536,6 +568,49 @@ Shape BlobShape(double area, const std::array<double, 9>& m, double ox, double o
   return shape;
 }
 
+// Eight float lanes (GCC/Clang vector extensions: AVX2 on x86-64-v3, SSE
+// pairs or scalar code elsewhere, one source). The per-blob passes below run
+// over pixel rows eight at a time with masks instead of branches.
+using F8 = float __attribute__((vector_size(32)));
+using I8 = int32_t __attribute__((vector_size(32)));
+constexpr F8 kLane = {0, 1, 2, 3, 4, 5, 6, 7};
+
+inline F8 Splat(float x) { return F8{} + x; }
+inline double Total(F8 v) {
+  // Pairwise, in double.
+  double s[4];
+  for (int i = 0; i < 4; ++i) s[i] = static_cast<double>(v[i]) + static_cast<double>(v[i + 4]);
+  return (s[0] + s[2]) + (s[1] + s[3]);
+}
+inline F8 Select(I8 mask, F8 a) { return mask ? a : F8{}; }
+inline F8 Sqrt(F8 x) {
+#if defined(__AVX__)
+  return _mm256_sqrt_ps(x);
+#else
+  F8 r;
+  for (int i = 0; i < 8; ++i) r[i] = std::sqrt(x[i]);
+  return r;
+#endif
+}
+using U8x8 = uint8_t __attribute__((vector_size(8)));
+using U16x8 = uint16_t __attribute__((vector_size(16)));
+// Pixels row[u .. u + 7] as floats minus `ref`, in one load; lanes at or
+// past the row's end (`width`) are not read (0). The callers mask the lanes
+// past their segment.
+template <class Pixel>
+inline F8 Load8(const Pixel* row, int u, int width, float ref) {
+  using P8 = std::conditional_t<std::is_same_v<Pixel, uint8_t>, U8x8, U16x8>;
+  static_assert(sizeof(P8) == 8 * sizeof(Pixel));
+  P8 p;
+  if (u + 8 <= width) {
+    std::memcpy(&p, row + u, sizeof p);
+  } else {
+    p = P8{};
+    for (int i = 0; u + i < width; ++i) p[i] = row[u + i];
+  }
+  return __builtin_convertvector(p, F8) - ref;
+}
+
 }  // namespace
 
 template <class Pixel>
@@ -555,18 +630,23 @@ bool CentroidDetector::Measure(const ImageView& frame, const Blob& blob, Detecti
   auto row_at = [&frame](int v) {
     return reinterpret_cast<const Pixel*>(frame.data + v * frame.stride_bytes);
   };
+  const int width = width_;
   const int tx = std::clamp(static_cast<int>(c.x()) / options_.tile_px, 0, tiles_x_ - 1);
   const int ty = std::clamp(static_cast<int>(c.y()) / options_.tile_px, 0, tiles_y_ - 1);
   const size_t tile = static_cast<size_t>(ty) * tiles_x_ + tx;
   const double noise = std::max(static_cast<double>(tile_noise_[tile]), 0.3);
   const double noise2 = noise * noise;
+  // All sums are over pixel values minus the tile's level (`ref`), in float
+  // lanes: no cancellation of large levels (16-bit data), and the plane
+  // below is in these units (q0 = level at c0 - ref).
+  const float ref = tile_level_[tile];
 
   // Local background: a plane (or level) fitted to the annulus
   // ring_in < r <= ring_out about the first centre, twice, the second time
   // without the pixels that the first fit leaves above 4 noise (a
   // neighbour's light). plane = (level at c0, d/du, d/dv).
   const Eigen::Vector2d c0 = c;
-  double p0 = tile_level_[tile], p1 = 0, p2 = 0;
+  double q0 = 0, p1 = 0, p2 = 0;
   {
     const int bu0 = static_cast<int>(std::floor(c0.x() - ring_out)),
               bu1 = static_cast<int>(std::ceil(c0.x() + ring_out));
@@ -574,60 +654,76 @@ bool CentroidDetector::Measure(const ImageView& frame, const Blob& blob, Detecti
               bv1 = static_cast<int>(std::ceil(c0.y() + ring_out));
     const double in2 = ring_in * ring_in, out2 = ring_out * ring_out;
     for (int pass = 0; pass < 2; ++pass) {
-      const double cut = pass == 0 ? 1e300 : 4 * noise;
-      double n = 0, sx = 0, sy = 0, sxx = 0, sxy = 0, syy = 0, r0 = 0, rx = 0, ry = 0, rr = 0;
+      const float cut =
+          pass == 0 ? std::numeric_limits<float>::infinity() : static_cast<float>(4 * noise);
+      const F8 fq0 = Splat(static_cast<float>(q0)), fp1 = Splat(static_cast<float>(p1));
+      F8 n{}, sx{}, sy{}, sxx{}, sxy{}, syy{}, r0{}, rx{}, ry{}, rr{};
       for (int v = bv0; v <= bv1; ++v) {
         const double dy = v - c0.y();
         const double dy2 = dy * dy;
         if (dy2 > out2) continue;
         const Pixel* row = row_at(v);
-        // The ring's pixels of this row: |dx| in (sqrt(in2 - dy2), sqrt(out2 - dy2)].
+        // The ring's pixels of this row: |dx| in (sqrt(in2 - dy2), sqrt(out2 - dy2)],
+        // as one segment, or two on either side of the hole.
         const double outer_dx = std::sqrt(out2 - dy2);
-        const double inner_dx = dy2 < in2 ? std::sqrt(in2 - dy2) : -1.0;
         const int ua = std::max(bu0, static_cast<int>(std::ceil(c0.x() - outer_dx)));
         const int ub = std::min(bu1, static_cast<int>(std::floor(c0.x() + outer_dx)));
-        for (int u = ua; u <= ub; ++u) {
-          const double dx = u - c0.x();
-          if (std::abs(dx) <= inner_dx) {
-            u = static_cast<int>(std::floor(c0.x() + inner_dx));  // jump over the hole
-            continue;
+        int seg[2][2] = {{ua, ub}, {1, 0}};
+        if (dy2 < in2) {
+          const double inner_dx = std::sqrt(in2 - dy2);
+          seg[0][1] = std::min(ub, static_cast<int>(std::ceil(c0.x() - inner_dx)) - 1);
+          seg[1][0] = std::max(ua, static_cast<int>(std::floor(c0.x() + inner_dx)) + 1);
+          seg[1][1] = ub;
+        }
+        const F8 fdy = Splat(static_cast<float>(dy));
+        const F8 py = fq0 + static_cast<float>(p2 * dy);
+        for (const auto& s : seg) {
+          for (int u = s[0]; u <= s[1]; u += 8) {
+            const F8 dx = kLane + static_cast<float>(u - c0.x());
+            const F8 x = Load8(row, u, width, ref);
+            const I8 keep =
+                (kLane < static_cast<float>(s[1] - u + 1)) & (x - (py + fp1 * dx) <= cut);
+            const F8 one = Select(keep, Splat(1.0f)), xk = Select(keep, x);
+            const F8 dxk = one * dx, dyk = one * fdy;
+            n += one;
+            sx += dxk;
+            sy += dyk;
+            sxx += dxk * dx;
+            sxy += dxk * fdy;
+            syy += dyk * fdy;
+            r0 += xk;
+            rx += xk * dx;
+            ry += xk * fdy;
+            rr += xk * x;
           }
-          const double x = row[u];
-          const double e = x - (p0 + p1 * dx + p2 * dy);
-          if (e > cut) continue;
-          n += 1;
-          sx += dx;
-          sy += dy;
-          sxx += dx * dx;
-          sxy += dx * dy;
-          syy += dy * dy;
-          r0 += x;
-          rx += x * dx;
-          ry += x * dy;
-          rr += x * x;
         }
       }
-      if (n < 8) {
+      const double tn = Total(n);
+      if (tn < 8) {
         Reject(RejectReason::kBorder);  // no background around it to speak of
         return false;
       }
+      const double t0 = Total(r0), trx = Total(rx), tr_y = Total(ry);
       if (options_.background_plane) {
+        const double tsx = Total(sx), tsy = Total(sy);
+        const double tsxy = Total(sxy);
         Eigen::Matrix3d normal;
-        normal << n, sx, sy, sx, sxx, sxy, sy, sxy, syy;
-        const Eigen::Vector3d plane = normal.ldlt().solve(Eigen::Vector3d(r0, rx, ry));
-        p0 = plane[0];
+        normal << tn, tsx, tsy, tsx, Total(sxx), tsxy, tsy, tsxy, Total(syy);
+        const Eigen::Vector3d plane = normal.ldlt().solve(Eigen::Vector3d(t0, trx, tr_y));
+        q0 = plane[0];
         p1 = plane[1];
         p2 = plane[2];
       } else {
-        p0 = r0 / n;
+        q0 = t0 / tn;
         p1 = p2 = 0;
       }
       // The second, robust pass only when the ring holds more than noise
       // (a neighbour's light): residual variance above (2 noise)^2.
-      const double residual2 = (rr - (p0 * r0 + p1 * rx + p2 * ry)) / n;
+      const double residual2 = (Total(rr) - (q0 * t0 + p1 * trx + p2 * tr_y)) / tn;
       if (pass == 0 && !(residual2 > 4 * noise * noise)) break;
     }
   }
+  const double p0 = q0 + ref;
   if (blob.peak - p0 < options_.min_contrast_dn) {
     Reject(RejectReason::kLowContrast);
     return false;
@@ -635,6 +731,9 @@ bool CentroidDetector::Measure(const ImageView& frame, const Blob& blob, Detecti
   const double shot = options_.electrons_per_dn > 0 ? 1.0 / options_.electrons_per_dn : 0.0;
   const double peak_signal = blob.peak - p0;
   const double snr = peak_signal / std::sqrt(noise2 + std::max(peak_signal, 0.0) * shot);
+  const F8 fq0 = Splat(static_cast<float>(q0)), fp1 = Splat(static_cast<float>(p1));
+  const F8 fnoise2 = Splat(static_cast<float>(noise2));
+  const float fshot = static_cast<float>(shot);
   {
     // Symmetry: third moments of J over the blob re-thresholded against the
     // local background plane: the pixels of its bounding box (grown by 2)
@@ -645,55 +744,65 @@ bool CentroidDetector::Measure(const ImageView& frame, const Blob& blob, Detecti
     // threshold, weighs little. A blob is asymmetric when they exceed
     // max_asymmetry by 3 of their own noise standard deviations (influence
     // of a pixel on the k-th principal third moment: t^3 - 3 l_k t, t its
-    // coordinate along the axis). The pixels are kept for the second pass.
-    const double step_dn = tile_threshold_[tile] - tile_level_[tile];
-    const int su0 = blob.x0 - 2, su1 = blob.x1 + 2, sv0 = blob.y0 - 2, sv1 = blob.y1 + 2;
-    std::array<double, 9> m{};
-    double sj = 0;
-    int kept = 0;
-    const int capacity = static_cast<int>(region_.size());
-    for (int v = std::max(0, sv0); v <= std::min(height_ - 1, sv1); ++v) {
-      const double dy = v - c0.y();
-      const double py = p0 + p2 * dy;
-      const Pixel* row = row_at(v);
-      for (int u = std::max(0, su0); u <= std::min(width_ - 1, su1); ++u) {
-        const double dx = u - c0.x();
-        const double j = row[u] - (py + p1 * dx);
-        if (!(j > step_dn) || kept == capacity) continue;
-        region_[kept++] =
-            Eigen::Vector3f(static_cast<float>(dx), static_cast<float>(dy), static_cast<float>(j));
-        const double jx = j * dx, jy = j * dy;
-        sj += j;
-        m[0] += jx;
-        m[1] += jy;
-        m[2] += jx * dx;
-        m[3] += jx * dy;
-        m[4] += jy * dy;
-        m[5] += jx * dx * dx;
-        m[6] += jx * dx * dy;
-        m[7] += jx * dy * dy;
-        m[8] += jy * dy * dy;
+    // coordinate along the axis). Two passes over the box: the moments,
+    // then their noise about the image's centroid and axes.
+    const float step_dn = tile_threshold_[tile] - tile_level_[tile];
+    const int su0 = std::max(0, blob.x0 - 2), su1 = std::min(width_ - 1, blob.x1 + 2);
+    const int sv0 = std::max(0, blob.y0 - 2), sv1 = std::min(height_ - 1, blob.y1 + 2);
+    // Calls f(dx, dy, j, mask) for every 8 pixels of the box.
+    auto for_box = [&](auto&& f) {
+      for (int v = sv0; v <= sv1; ++v) {
+        const double dy = v - c0.y();
+        const F8 fdy = Splat(static_cast<float>(dy));
+        const F8 py = fq0 + static_cast<float>(p2 * dy);
+        const Pixel* row = row_at(v);
+        for (int u = su0; u <= su1; u += 8) {
+          const F8 dx = kLane + static_cast<float>(u - c0.x());
+          const F8 j = Load8(row, u, width, ref) - (py + fp1 * dx);
+          const I8 mask = (kLane < static_cast<float>(su1 - u + 1)) & (j > step_dn);
+          f(dx, fdy, j, mask);
+        }
       }
-    }
-    if (!(sj > 0)) {
+    };
+    F8 sj{}, m0{}, m1{}, m2{}, m3{}, m4{}, m5{}, m6{}, m7{}, m8{};
+    for_box([&](F8 dx, F8 dy, F8 j, I8 mask) {
+      const F8 jm = Select(mask, j);
+      const F8 jx = jm * dx, jy = jm * dy;
+      sj += jm;
+      m0 += jx;
+      m1 += jy;
+      m2 += jx * dx;
+      m3 += jx * dy;
+      m4 += jy * dy;
+      m5 += jx * dx * dx;
+      m6 += jx * dx * dy;
+      m7 += jx * dy * dy;
+      m8 += jy * dy * dy;
+    });
+    const double tsj = Total(sj);
+    if (!(tsj > 0)) {
       Reject(RejectReason::kLowContrast);
       return false;
     }
-    const Shape image = MomentShape(sj, m, 0.0);
-    const double ca = std::cos(image.theta), sa = std::sin(image.theta);
-    double n1 = 0, n2 = 0;
-    for (int i = 0; i < kept; ++i) {
-      const double dx = region_[i].x() - image.centroid.x();
-      const double dy = region_[i].y() - image.centroid.y();
-      const double j = region_[i].z();
-      const double var = noise2 + j * shot;
-      const double t1 = ca * dx + sa * dy, t2 = ca * dy - sa * dx;
-      const double h1 = t1 * (t1 * t1 - 3 * image.l1), h2 = t2 * (t2 * t2 - 3 * image.l2);
+    const std::array<double, 9> m = {Total(m0), Total(m1), Total(m2), Total(m3), Total(m4),
+                                     Total(m5), Total(m6), Total(m7), Total(m8)};
+    const Shape image = MomentShape(tsj, m, 0.0);
+    const float ca = static_cast<float>(std::cos(image.theta)),
+                sa = static_cast<float>(std::sin(image.theta));
+    const float icx = static_cast<float>(image.centroid.x()),
+                icy = static_cast<float>(image.centroid.y());
+    const float l1x3 = static_cast<float>(3 * image.l1), l2x3 = static_cast<float>(3 * image.l2);
+    F8 n1{}, n2{};
+    for_box([&](F8 dx, F8 dy, F8 j, I8 mask) {
+      const F8 ex = dx - icx, ey = dy - icy;
+      const F8 var = Select(mask, fnoise2 + j * fshot);
+      const F8 t1 = ca * ex + sa * ey, t2 = ca * ey - sa * ex;
+      const F8 h1 = t1 * (t1 * t1 - l1x3), h2 = t2 * (t2 * t2 - l2x3);
       n1 += var * h1 * h1;
       n2 += var * h2 * h2;
-    }
-    const double sigma1 = std::sqrt(n1) / sj / std::pow(image.l1, 1.5);
-    const double sigma2 = std::sqrt(n2) / sj / std::pow(image.l2, 1.5);
+    });
+    const double sigma1 = std::sqrt(Total(n1)) / tsj / std::pow(image.l1, 1.5);
+    const double sigma2 = std::sqrt(Total(n2)) / tsj / std::pow(image.l2, 1.5);
     const double noise_asymmetry = std::sqrt(0.5 * (sigma1 * sigma1 + sigma2 * sigma2));
     if (image.asymmetry > options_.max_asymmetry + 3 * noise_asymmetry) {
       Reject(RejectReason::kAsymmetric);
@@ -708,64 +817,79 @@ bool CentroidDetector::Measure(const ImageView& frame, const Blob& blob, Detecti
   Eigen::Vector2d var_sum = Eigen::Vector2d::Zero(), slope = Eigen::Vector2d::Ones();
   const double inner = radius - 0.5, outer = radius + 0.5;
   const double inner2 = inner * inner, outer2 = outer * outer;
+  const float finner2 = static_cast<float>(inner2), fouter2 = static_cast<float>(outer2);
+  const float fouter = static_cast<float>(outer);
   for (int it = 0; it < options_.centroid_iterations; ++it) {
     const bool last = it + 1 == options_.centroid_iterations;
     const int u0 = static_cast<int>(std::floor(c.x() - outer)),
               u1 = static_cast<int>(std::ceil(c.x() + outer));
     const int v0 = static_cast<int>(std::floor(c.y() - outer)),
               v1 = static_cast<int>(std::ceil(c.y() + outer));
-    double s0 = 0, sj = 0, sx = 0, sy = 0, vx = 0, vy = 0, dfx = 0, dfy = 0;
-    for (int v = v0; v <= v1; ++v) {
-      const double dy = v - c.y();
-      const double py = p0 + p2 * (v - c0.y()) + p1 * (u0 - c0.x());
-      const Pixel* row = row_at(v);
-      if (dy * dy >= outer2) continue;
-      // This row's chord of the aperture.
-      const double half = std::sqrt(outer2 - dy * dy);
-      const int ua = std::max(u0, static_cast<int>(std::ceil(c.x() - half)));
-      const int ub = std::min(u1, static_cast<int>(std::floor(c.x() + half)));
-      for (int u = ua; u <= ub; ++u) {
-        const double dx = u - c.x();
-        const double r2 = dx * dx + dy * dy;
-        if (r2 >= outer2) continue;
-        const double j = row[u] - (py + p1 * (u - u0));
-        double a = 1, ramp_term = 0;
-        if (r2 > inner2) {
-          const double r = std::sqrt(r2);
-          a = outer - r;
-          ramp_term = 1.0 / r;
-        }
-        const double w = squared ? (j > 0 ? j * j : 0.0) : j;
-        const double aw = a * w;
-        s0 += aw;
-        sx += aw * dx;
-        sy += aw * dy;
-        if (last) {
-          sj += a * j;
-          const double dw = squared ? (j > 0 ? 2 * j : 0.0) : 1.0;
-          const double var = noise2 + (j > 0 ? j * shot : 0.0);
-          const double g2 = a * dw * a * dw * var;
-          vx += g2 * dx * dx;
-          vy += g2 * dy * dy;
-          dfx += w * dx * dx * ramp_term;
-          dfy += w * dy * dy * ramp_term;
+    F8 s0{}, sj{}, sx{}, sy{}, vx{}, vy{}, dfx{}, dfy{};
+    auto pass = [&](auto last_pass) {
+      for (int v = v0; v <= v1; ++v) {
+        const double dy = v - c.y();
+        if (dy * dy >= outer2) continue;
+        const Pixel* row = row_at(v);
+        // This row's chord of the aperture.
+        const double half = std::sqrt(outer2 - dy * dy);
+        const int ua = std::max(u0, static_cast<int>(std::ceil(c.x() - half)));
+        const int ub = std::min(u1, static_cast<int>(std::floor(c.x() + half)));
+        const F8 fdy = Splat(static_cast<float>(dy));
+        const F8 dy2 = fdy * fdy;
+        const F8 py = fq0 + static_cast<float>(p2 * (v - c0.y()));
+        for (int u = ua; u <= ub; u += 8) {
+          const F8 dx = kLane + static_cast<float>(u - c.x());
+          const F8 plane = py + fp1 * (kLane + static_cast<float>(u - c0.x()));
+          const F8 j = Load8(row, u, width, ref) - plane;
+          const F8 r2 = dx * dx + dy2;
+          const I8 in = (kLane < static_cast<float>(ub - u + 1)) & (r2 < fouter2);
+          const F8 r = Sqrt(r2);
+          F8 a = fouter - r;
+          a = a > 1.0f ? Splat(1.0f) : a;
+          a = a < 0.0f ? F8{} : a;
+          a = Select(in, a);
+          const F8 w = squared ? Select(j > 0.0f, j * j) : j;
+          const F8 aw = a * w;
+          s0 += aw;
+          sx += aw * dx;
+          sy += aw * fdy;
+          if constexpr (decltype(last_pass)::value) {
+            sj += a * j;
+            const F8 dw = squared ? Select(j > 0.0f, j + j) : Splat(1.0f);
+            const F8 var = fnoise2 + Select(j > 0.0f, j) * fshot;
+            const F8 adw = a * dw;
+            const F8 g2 = adw * adw * var;
+            vx += g2 * dx * dx;
+            vy += g2 * dy2;
+            const F8 ramp = Select(in & (r2 > finner2), 1.0f / r);
+            const F8 wr = w * ramp;
+            dfx += wr * dx * dx;
+            dfy += wr * dy2;
+          }
         }
       }
+    };
+    if (last) {
+      pass(std::true_type{});
+    } else {
+      pass(std::false_type{});
     }
-    if (!(s0 > 0)) {
+    const double ts0 = Total(s0);
+    if (!(ts0 > 0)) {
       Reject(RejectReason::kLowContrast);
       return false;
     }
-    const Eigen::Vector2d step(sx / s0, sy / s0);
+    const Eigen::Vector2d step(Total(sx) / ts0, Total(sy) / ts0);
     if (!(step.norm() < 2.0)) {  // a centroid that runs away: not a compact blob
       Reject(RejectReason::kAsymmetric);
       return false;
     }
     c += step;
     if (last) {
-      var_sum = {vx, vy};
-      slope = {s0 - dfx, s0 - dfy};
-      flux = sj;
+      var_sum = {Total(vx), Total(vy)};
+      slope = {ts0 - Total(dfx), ts0 - Total(dfy)};
+      flux = Total(sj);
     }
   }
   out->uv = c;

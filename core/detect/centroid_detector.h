@@ -242,7 +242,6 @@ class CentroidDetector {
   int blob_count_ = 0;
   std::vector<int32_t> run_blob_;
   std::vector<int32_t> run_next_;
-  std::vector<Eigen::Vector3f> region_;  // (du, dv, J) of the blob being measured
   std::vector<Detection> detections_;
   int detection_count_ = 0;
   int track_calls_ = 0;
