@@ -2,12 +2,25 @@
 //
 // BM_Detect/W/H/TARGETS: a full-frame pass (background, runs, components,
 //   filters, centres) over a Mono8 frame of W x H with TARGETS 6-12 px
-//   targets (core/sim target field, peak SNR ~ 50), single thread. Manual
+//   targets (6-10 px for 1000 on 1 MPix; core/sim target field, peak SNR
+//   ~ 50), single thread. Manual
 //   time: the Detect() call alone. Interleaved with it, each iteration also
-//   copies the frame with memcpy (timed apart, never counted as Time):
+//   copies the frame with memcpy and runs cv::threshold +
+//   cv::connectedComponentsWithStats on it (both timed apart, never counted
+//   as Time):
 //     memcpy_us          mean time of the copy of the same frame
 //     ratio_to_memcpy    Detect / memcpy, the DESIGN.md goal is <= 3
+//     opencv_us          mean time of OpenCV's threshold + labelling
+//     ratio_to_opencv    Detect / OpenCV (which does no sub-pixel measurement)
 //     targets            detections per frame (must equal TARGETS)
+//     cpu_us, cpu_ratio_to_memcpy, cpu_ratio_to_opencv: the same from this
+//                        thread's CPU time (each interval includes the
+//                        memcpy's, or its own, CPU time only, so robust to
+//                        a loaded machine)
+//   OpenCV runs single-threaded (cv::setNumThreads(0)), like the detector.
+// BM_Detect16/W/H/TARGETS: the same frame field in Mono16 (12 bits),
+//   memcpy of the 16-bit frame (OpenCV's labelling needs an 8-bit image:
+//   not timed here).
 // BM_DetectWindows/W/H/TARGETS: the windowed (tracking) pass with every
 //   target predicted, same counters.
 // BM_OpenCvThresholdComponents/W/H/TARGETS: cv::threshold at the same
@@ -22,9 +35,12 @@
 #include <chrono>
 #include <cstdio>
 #include <cstring>
+#include <ctime>
 #include <map>
+#include <opencv2/core/utility.hpp>
 #include <opencv2/imgproc.hpp>
 #include <tuple>
+#include <type_traits>
 #include <vector>
 
 #include "core/detect/centroid_detector.h"
@@ -39,9 +55,9 @@ struct Frame {
   int targets = 0;
 };
 
-const Frame& GetFrame(int width, int height, int targets) {
-  static std::map<std::tuple<int, int, int>, Frame> cache;
-  auto key = std::make_tuple(width, height, targets);
+const Frame& GetFrame(int width, int height, int targets, bool mono16 = false) {
+  static std::map<std::tuple<int, int, int, bool>, Frame> cache;
+  auto key = std::make_tuple(width, height, targets, mono16);
   auto it = cache.find(key);
   if (it != cache.end()) return it->second;
   TargetFieldOptions fo;
@@ -49,6 +65,9 @@ const Frame& GetFrame(int width, int height, int targets) {
   fo.height = height;
   fo.targets = targets;
   fo.seed = 7;
+  // 1000 targets of up to 12 px do not fit 1 MPix with the field's margins:
+  // 6-10 px there.
+  if (targets >= 1000 && static_cast<double>(width) * height < 2e6) fo.max_diameter_px = 10;
   Result<TargetField> field = MakeTargetField(fo);
   if (!field.ok()) {
     std::fprintf(stderr, "%s\n", field.error().message.c_str());
@@ -57,6 +76,10 @@ const Frame& GetFrame(int width, int height, int targets) {
   RenderOptions o;
   o.background_e = 100;
   o.full_well_e = 4000;
+  if (mono16) {
+    o.format = PixelFormat::kMono16;
+    o.bit_depth = 12;
+  }
   Result<RenderedScene> r = Render(field->camera, field->scene, o);
   if (!r.ok()) std::abort();
   Frame f{std::move(r->frame), std::move(r->truth), targets};
@@ -69,31 +92,81 @@ double Seconds(Clock::time_point a, Clock::time_point b) {
   return std::chrono::duration<double>(b - a).count();
 }
 
+// This thread's CPU time (s): not inflated when the thread waits for a core
+// on a loaded machine, unlike the wall time.
+double ThreadCpuSeconds() {
+  timespec t{};
+  clock_gettime(CLOCK_THREAD_CPUTIME_ID, &t);
+  return static_cast<double>(t.tv_sec) + 1e-9 * static_cast<double>(t.tv_nsec);
+}
+
+struct NoReference {};
+
 // Runs `work` per iteration (manual time) with an interleaved, separately
-// timed memcpy of the frame, and reports the ratio.
-template <class Work>
-void Measure(benchmark::State& state, const Frame& f, Work&& work) {
-  const size_t bytes = f.frame.mono8.size();
+// timed memcpy of the frame and, when given, `reference` (OpenCV), and
+// reports the ratios.
+template <class Work, class Reference>
+void Measure(benchmark::State& state, const Frame& f, Work&& work, Reference&& reference) {
+  constexpr bool kReference = !std::is_same_v<std::decay_t<Reference>, NoReference>;
+  const bool mono16 = f.frame.format == PixelFormat::kMono16;
+  const size_t bytes = mono16 ? f.frame.mono16.size() * 2 : f.frame.mono8.size();
+  const void* source = mono16 ? static_cast<const void*>(f.frame.mono16.data())
+                              : static_cast<const void*>(f.frame.mono8.data());
   std::vector<uint8_t> copy(bytes, 1);
-  double memcpy_s = 0, work_s = 0;
+  double memcpy_s = 0, work_s = 0, reference_s = 0;
+  double memcpy_cpu = 0, work_cpu = 0, reference_cpu = 0;
   int detected = 0;
   for (auto _ : state) {
+    const double ta = ThreadCpuSeconds();
     const auto a = Clock::now();
-    std::memcpy(copy.data(), f.frame.mono8.data(), bytes);
+    std::memcpy(copy.data(), source, bytes);
     benchmark::ClobberMemory();
     const auto b = Clock::now();
+    const double tb = ThreadCpuSeconds();
     detected = work();
     const auto c = Clock::now();
+    const double tc = ThreadCpuSeconds();
+    if constexpr (kReference) benchmark::DoNotOptimize(reference());
+    const auto d = Clock::now();
+    const double td = ThreadCpuSeconds();
     memcpy_s += Seconds(a, b);
     work_s += Seconds(b, c);
+    reference_s += Seconds(c, d);
+    memcpy_cpu += tb - ta;
+    work_cpu += tc - tb;
+    reference_cpu += td - tc;
     state.SetIterationTime(Seconds(b, c));
   }
   benchmark::DoNotOptimize(copy.data());
   const double n = static_cast<double>(state.iterations());
   state.counters["memcpy_us"] = 1e6 * memcpy_s / n;
   state.counters["ratio_to_memcpy"] = work_s / memcpy_s;
+  state.counters["cpu_us"] = 1e6 * work_cpu / n;
+  state.counters["cpu_ratio_to_memcpy"] = work_cpu / memcpy_cpu;
+  if (kReference) {
+    state.counters["opencv_us"] = 1e6 * reference_s / n;
+    state.counters["ratio_to_opencv"] = work_s / reference_s;
+    state.counters["cpu_ratio_to_opencv"] = work_cpu / reference_cpu;
+  }
   state.counters["targets"] = detected;
 }
+
+// OpenCV's threshold + connected components with statistics on the Mono8
+// frame at the detector's median threshold; returns the blob count.
+class OpenCvLabelling {
+ public:
+  OpenCvLabelling(const Frame& f, double threshold)
+      : image_(f.frame.height, f.frame.width, CV_8UC1, const_cast<uint8_t*>(f.frame.mono8.data())),
+        threshold_(threshold) {}
+  int operator()() {
+    cv::threshold(image_, binary_, threshold_, 255, cv::THRESH_BINARY);
+    return cv::connectedComponentsWithStats(binary_, labels_, stats_, centroids_, 8, CV_32S) - 1;
+  }
+
+ private:
+  cv::Mat image_, binary_, labels_, stats_, centroids_;
+  double threshold_;
+};
 
 CentroidDetector MakeDetector(const Frame& f) {
   Result<CentroidDetector> d =
@@ -106,10 +179,28 @@ void BM_Detect(benchmark::State& state) {
   const Frame& f = GetFrame(state.range(0), state.range(1), state.range(2));
   CentroidDetector detector = MakeDetector(f);
   const ImageView view = f.frame.view();
-  Measure(state, f, [&] {
-    (void)detector.Detect(view);
-    return detector.summary().accepted;
-  });
+  (void)detector.Detect(view);
+  OpenCvLabelling opencv(f, detector.summary().threshold_dn);
+  Measure(
+      state, f,
+      [&] {
+        (void)detector.Detect(view);
+        return detector.summary().accepted;
+      },
+      opencv);
+}
+
+void BM_Detect16(benchmark::State& state) {
+  const Frame& f = GetFrame(state.range(0), state.range(1), state.range(2), true);
+  CentroidDetector detector = MakeDetector(f);
+  const ImageView view = f.frame.view();
+  Measure(
+      state, f,
+      [&] {
+        (void)detector.Detect(view);
+        return detector.summary().accepted;
+      },
+      NoReference{});
 }
 
 void BM_DetectWindows(benchmark::State& state) {
@@ -124,36 +215,42 @@ void BM_DetectWindows(benchmark::State& state) {
     p.radius_px = f.truth[t].diameter_px / 2;
     predictions.push_back(p);
   }
-  Measure(state, f, [&] {
-    (void)detector.DetectWindows(view, predictions);
-    return detector.summary().accepted;
-  });
+  Measure(
+      state, f,
+      [&] {
+        (void)detector.DetectWindows(view, predictions);
+        return detector.summary().accepted;
+      },
+      NoReference{});
 }
 
 void BM_OpenCvThresholdComponents(benchmark::State& state) {
   const Frame& f = GetFrame(state.range(0), state.range(1), state.range(2));
   CentroidDetector detector = MakeDetector(f);
   (void)detector.Detect(f.frame.view());
-  const double threshold = detector.summary().threshold_dn;
-  const cv::Mat image(f.frame.height, f.frame.width, CV_8UC1,
-                      const_cast<uint8_t*>(f.frame.mono8.data()));
-  cv::Mat binary, labels, stats, centroids;
-  Measure(state, f, [&] {
-    cv::threshold(image, binary, threshold, 255, cv::THRESH_BINARY);
-    return cv::connectedComponentsWithStats(binary, labels, stats, centroids, 8, CV_32S) - 1;
-  });
+  OpenCvLabelling opencv(f, detector.summary().threshold_dn);
+  Measure(state, f, opencv, NoReference{});
 }
 
 void Sizes(benchmark::internal::Benchmark* b) {
-  b->Args({1024, 1024, 100})->Args({2448, 2048, 100})->Args({2448, 2048, 1000});
+  b->Args({1024, 1024, 100})->Args({1024, 1024, 1000});
+  b->Args({2448, 2048, 100})->Args({2448, 2048, 1000});
   b->UseManualTime()->Unit(benchmark::kMicrosecond);
 }
 
 BENCHMARK(BM_Detect)->Apply(Sizes);
+BENCHMARK(BM_Detect16)->Apply(Sizes);
 BENCHMARK(BM_DetectWindows)->Apply(Sizes);
 BENCHMARK(BM_OpenCvThresholdComponents)->Apply(Sizes);
 
 }  // namespace
 }  // namespace sepadj
 
-BENCHMARK_MAIN();
+int main(int argc, char** argv) {
+  cv::setNumThreads(0);  // single thread, like the detector
+  benchmark::Initialize(&argc, argv);
+  if (benchmark::ReportUnrecognizedArguments(argc, argv)) return 1;
+  benchmark::RunSpecifiedBenchmarks();
+  benchmark::Shutdown();
+  return 0;
+}
