@@ -60,6 +60,36 @@ inline bool AnyAbove<uint8_t>(const uint8_t* p, int n, int t) {
 }
 #endif
 
+// Whether any of n pixels is above t, for long dark spans: one running
+// maximum (GCC vectorises it; AVX2 by hand for 8 bits, 64 at a time).
+constexpr int kSpanTiles = 4;
+template <class Pixel>
+inline bool AnyAboveSpan(const Pixel* p, int n, int t) {
+  if (t < 0) return n > 0;
+  if (t >= std::numeric_limits<Pixel>::max()) return false;
+#if defined(__AVX2__)
+  if constexpr (std::is_same_v<Pixel, uint8_t>) {
+    __m256i m = _mm256_setzero_si256();
+    int i = 0;
+    for (; i + 64 <= n; i += 64) {
+      m = _mm256_max_epu8(m, _mm256_loadu_si256(reinterpret_cast<const __m256i*>(p + i)));
+      m = _mm256_max_epu8(m, _mm256_loadu_si256(reinterpret_cast<const __m256i*>(p + i + 32)));
+    }
+    const __m256i threshold = _mm256_set1_epi8(static_cast<char>(t));
+    const bool above =
+        _mm256_movemask_epi8(_mm256_cmpeq_epi8(_mm256_max_epu8(m, threshold), threshold)) != -1;
+    if (above) return true;
+    for (; i < n; ++i) {
+      if (p[i] > t) return true;
+    }
+    return false;
+  }
+#endif
+  Pixel m = 0;
+  for (int i = 0; i < n; ++i) m = p[i] > m ? p[i] : m;
+  return m > t;
+}
+
 // sum_{x=a}^{b} x^k for k = 1, 2, 3 (polynomial identities, valid for any integers).
 inline double Sum1(double n) { return n * (n + 1) / 2; }
 inline double Sum2(double n) { return n * (n + 1) * (2 * n + 1) / 6; }
@@ -70,8 +100,10 @@ inline double Sum3(double n) { return Sum1(n) * Sum1(n); }
 float Median(float* begin, float* end) {
   if (end - begin == 9) {
     float* p = begin;
-    auto sort2 = [](float& a, float& b) {
-      if (a > b) std::swap(a, b);
+    auto sort2 = [](float& a, float& b) {  // branch-free (minss, maxss)
+      const float lo = std::min(a, b), hi = std::max(a, b);
+      a = lo;
+      b = hi;
     };
     sort2(p[1], p[2]);
     sort2(p[4], p[5]);
@@ -381,6 +413,19 @@ bool CentroidDetector::ScanRuns(const ImageView& frame, int u0, int v0, int u1, 
     };
     // One threshold per tile: segments walk the tiles without a division.
     for (int s = u0, tx = u0 / tile; s <= u1 && ok; ++tx) {
+      // Dark spans first: kSpanTiles whole tiles at a time with nothing
+      // above the smallest of their thresholds (and no run open) are
+      // skipped with one vectorised maximum.
+      if (!open && s == tx * tile) {
+        while (tx + kSpanTiles <= tiles_x_ && s + kSpanTiles * tile - 1 <= u1) {
+          int t_min = thresholds[tx];
+          for (int k = 1; k < kSpanTiles; ++k) t_min = std::min(t_min, thresholds[tx + k]);
+          if (AnyAboveSpan(row + s, kSpanTiles * tile, t_min)) break;
+          s += kSpanTiles * tile;
+          tx += kSpanTiles;
+        }
+        if (s > u1) break;
+      }
       const int seg_end = std::min(u1, (tx + 1) * tile - 1);
       const int t = thresholds[tx];
       for (int b = s; b <= seg_end && ok;) {
@@ -578,9 +623,16 @@ constexpr F8 kLane = {0, 1, 2, 3, 4, 5, 6, 7};
 inline F8 Splat(float x) { return F8{} + x; }
 inline double Total(F8 v) {
   // Pairwise, in double.
+#if defined(__AVX2__)
+  const __m256d s = _mm256_add_pd(_mm256_cvtps_pd(_mm256_castps256_ps128(v)),
+                                  _mm256_cvtps_pd(_mm256_extractf128_ps(v, 1)));
+  const __m128d t = _mm_add_pd(_mm256_castpd256_pd128(s), _mm256_extractf128_pd(s, 1));
+  return _mm_cvtsd_f64(_mm_add_sd(t, _mm_unpackhi_pd(t, t)));
+#else
   double s[4];
   for (int i = 0; i < 4; ++i) s[i] = static_cast<double>(v[i]) + static_cast<double>(v[i + 4]);
   return (s[0] + s[2]) + (s[1] + s[3]);
+#endif
 }
 inline F8 Select(I8 mask, F8 a) { return mask ? a : F8{}; }
 inline F8 Sqrt(F8 x) {
@@ -608,17 +660,29 @@ inline F8 Load8(const Pixel* row, int u, int width, float ref) {
     p = P8{};
     for (int i = 0; u + i < width; ++i) p[i] = row[u + i];
   }
-  return __builtin_convertvector(p, F8) - ref;
+#if defined(__AVX2__)
+  // (GCC 12 converts 8-bit lanes to float one by one otherwise.)
+  __m128i q;
+  if constexpr (std::is_same_v<Pixel, uint8_t>) {
+    q = _mm_loadl_epi64(reinterpret_cast<const __m128i*>(&p));
+    return _mm256_cvtepi32_ps(_mm256_cvtepu8_epi32(q)) - ref;
+  } else {
+    q = _mm_loadu_si128(reinterpret_cast<const __m128i*>(&p));
+    return _mm256_cvtepi32_ps(_mm256_cvtepu16_epi32(q)) - ref;
+  }
+#else
+  return __builtin_convertvector(__builtin_convertvector(p, I8), F8) - ref;
+#endif
 }
 
 }  // namespace
 
 template <class Pixel>
-bool CentroidDetector::Measure(const ImageView& frame, const Blob& blob, Detection* out) {
-  const Shape shape = BlobShape(blob.area, blob.m, blob.ox, blob.oy);
+bool CentroidDetector::Measure(const ImageView& frame, const Blob& blob,
+                               const Eigen::Vector2d& centroid, Detection* out) {
   const double radius = std::sqrt(blob.area / std::numbers::pi) + options_.aperture_margin_px;
   const double ring_in = radius + 1.0, ring_out = radius + 3.0;
-  Eigen::Vector2d c = shape.centroid;
+  Eigen::Vector2d c = centroid;
   // Everything read must be inside the frame, for the first and any later
   // centre (which moves by well under a pixel).
   const double reach = ring_out + 1.5;
@@ -653,6 +717,7 @@ bool CentroidDetector::Measure(const ImageView& frame, const Blob& blob, Detecti
     const int bv0 = static_cast<int>(std::floor(c0.y() - ring_out)),
               bv1 = static_cast<int>(std::ceil(c0.y() + ring_out));
     const double in2 = ring_in * ring_in, out2 = ring_out * ring_out;
+    const float fin2 = static_cast<float>(in2), fout2 = static_cast<float>(out2);
     for (int pass = 0; pass < 2; ++pass) {
       const float cut =
           pass == 0 ? std::numeric_limits<float>::infinity() : static_cast<float>(4 * noise);
@@ -660,42 +725,33 @@ bool CentroidDetector::Measure(const ImageView& frame, const Blob& blob, Detecti
       F8 n{}, sx{}, sy{}, sxx{}, sxy{}, syy{}, r0{}, rx{}, ry{}, rr{};
       for (int v = bv0; v <= bv1; ++v) {
         const double dy = v - c0.y();
-        const double dy2 = dy * dy;
-        if (dy2 > out2) continue;
+        if (dy * dy > out2) continue;
         const Pixel* row = row_at(v);
-        // The ring's pixels of this row: |dx| in (sqrt(in2 - dy2), sqrt(out2 - dy2)],
-        // as one segment, or two on either side of the hole.
-        const double outer_dx = std::sqrt(out2 - dy2);
-        const int ua = std::max(bu0, static_cast<int>(std::ceil(c0.x() - outer_dx)));
-        const int ub = std::min(bu1, static_cast<int>(std::floor(c0.x() + outer_dx)));
-        int seg[2][2] = {{ua, ub}, {1, 0}};
-        if (dy2 < in2) {
-          const double inner_dx = std::sqrt(in2 - dy2);
-          seg[0][1] = std::min(ub, static_cast<int>(std::ceil(c0.x() - inner_dx)) - 1);
-          seg[1][0] = std::max(ua, static_cast<int>(std::floor(c0.x() + inner_dx)) + 1);
-          seg[1][1] = ub;
-        }
+        // The ring's pixels of this row, ring_in^2 < r^2 <= ring_out^2: a
+        // mask over the ring's bounding square (as cheap as the exact chords
+        // at 8 pixels a step, and no square roots).
         const F8 fdy = Splat(static_cast<float>(dy));
+        const F8 dy2 = fdy * fdy;
         const F8 py = fq0 + static_cast<float>(p2 * dy);
-        for (const auto& s : seg) {
-          for (int u = s[0]; u <= s[1]; u += 8) {
-            const F8 dx = kLane + static_cast<float>(u - c0.x());
-            const F8 x = Load8(row, u, width, ref);
-            const I8 keep =
-                (kLane < static_cast<float>(s[1] - u + 1)) & (x - (py + fp1 * dx) <= cut);
-            const F8 one = Select(keep, Splat(1.0f)), xk = Select(keep, x);
-            const F8 dxk = one * dx, dyk = one * fdy;
-            n += one;
-            sx += dxk;
-            sy += dyk;
-            sxx += dxk * dx;
-            sxy += dxk * fdy;
-            syy += dyk * fdy;
-            r0 += xk;
-            rx += xk * dx;
-            ry += xk * fdy;
-            rr += xk * x;
-          }
+        F8 dx = kLane + static_cast<float>(bu0 - c0.x()), pos = kLane;
+        const float count = static_cast<float>(bu1 - bu0 + 1);
+        for (int u = bu0; u <= bu1; u += 8, dx += 8.0f, pos += 8.0f) {
+          const F8 r2 = dx * dx + dy2;
+          const F8 x = Load8(row, u, width, ref);
+          const I8 keep =
+              (pos < count) & (r2 > fin2) & (r2 <= fout2) & (x - (py + fp1 * dx) <= cut);
+          const F8 one = Select(keep, Splat(1.0f)), xk = Select(keep, x);
+          const F8 dxk = one * dx, dyk = one * fdy;
+          n += one;
+          sx += dxk;
+          sy += dyk;
+          sxx += dxk * dx;
+          sxy += dxk * fdy;
+          syy += dyk * fdy;
+          r0 += xk;
+          rx += xk * dx;
+          ry += xk * fdy;
+          rr += xk * x;
         }
       }
       const double tn = Total(n);
@@ -750,16 +806,17 @@ bool CentroidDetector::Measure(const ImageView& frame, const Blob& blob, Detecti
     const int su0 = std::max(0, blob.x0 - 2), su1 = std::min(width_ - 1, blob.x1 + 2);
     const int sv0 = std::max(0, blob.y0 - 2), sv1 = std::min(height_ - 1, blob.y1 + 2);
     // Calls f(dx, dy, j, mask) for every 8 pixels of the box.
+    const float count = static_cast<float>(su1 - su0 + 1);
     auto for_box = [&](auto&& f) {
       for (int v = sv0; v <= sv1; ++v) {
         const double dy = v - c0.y();
         const F8 fdy = Splat(static_cast<float>(dy));
         const F8 py = fq0 + static_cast<float>(p2 * dy);
         const Pixel* row = row_at(v);
-        for (int u = su0; u <= su1; u += 8) {
-          const F8 dx = kLane + static_cast<float>(u - c0.x());
+        F8 dx = kLane + static_cast<float>(su0 - c0.x()), pos = kLane;
+        for (int u = su0; u <= su1; u += 8, dx += 8.0f, pos += 8.0f) {
           const F8 j = Load8(row, u, width, ref) - (py + fp1 * dx);
-          const I8 mask = (kLane < static_cast<float>(su1 - u + 1)) & (j > step_dn);
+          const I8 mask = (pos < count) & (j > step_dn);
           f(dx, fdy, j, mask);
         }
       }
@@ -787,26 +844,30 @@ bool CentroidDetector::Measure(const ImageView& frame, const Blob& blob, Detecti
     const std::array<double, 9> m = {Total(m0), Total(m1), Total(m2), Total(m3), Total(m4),
                                      Total(m5), Total(m6), Total(m7), Total(m8)};
     const Shape image = MomentShape(tsj, m, 0.0);
-    const float ca = static_cast<float>(std::cos(image.theta)),
-                sa = static_cast<float>(std::sin(image.theta));
-    const float icx = static_cast<float>(image.centroid.x()),
-                icy = static_cast<float>(image.centroid.y());
-    const float l1x3 = static_cast<float>(3 * image.l1), l2x3 = static_cast<float>(3 * image.l2);
-    F8 n1{}, n2{};
-    for_box([&](F8 dx, F8 dy, F8 j, I8 mask) {
-      const F8 ex = dx - icx, ey = dy - icy;
-      const F8 var = Select(mask, fnoise2 + j * fshot);
-      const F8 t1 = ca * ex + sa * ey, t2 = ca * ey - sa * ex;
-      const F8 h1 = t1 * (t1 * t1 - l1x3), h2 = t2 * (t2 * t2 - l2x3);
-      n1 += var * h1 * h1;
-      n2 += var * h2 * h2;
-    });
-    const double sigma1 = std::sqrt(Total(n1)) / tsj / std::pow(image.l1, 1.5);
-    const double sigma2 = std::sqrt(Total(n2)) / tsj / std::pow(image.l2, 1.5);
-    const double noise_asymmetry = std::sqrt(0.5 * (sigma1 * sigma1 + sigma2 * sigma2));
-    if (image.asymmetry > options_.max_asymmetry + 3 * noise_asymmetry) {
-      Reject(RejectReason::kAsymmetric);
-      return false;
+    // Below max_asymmetry it passes whatever its noise: the second pass only
+    // for the others.
+    if (image.asymmetry > options_.max_asymmetry) {
+      const float ca = static_cast<float>(std::cos(image.theta)),
+                  sa = static_cast<float>(std::sin(image.theta));
+      const float icx = static_cast<float>(image.centroid.x()),
+                  icy = static_cast<float>(image.centroid.y());
+      const float l1x3 = static_cast<float>(3 * image.l1), l2x3 = static_cast<float>(3 * image.l2);
+      F8 n1{}, n2{};
+      for_box([&](F8 dx, F8 dy, F8 j, I8 mask) {
+        const F8 ex = dx - icx, ey = dy - icy;
+        const F8 var = Select(mask, fnoise2 + j * fshot);
+        const F8 t1 = ca * ex + sa * ey, t2 = ca * ey - sa * ex;
+        const F8 h1 = t1 * (t1 * t1 - l1x3), h2 = t2 * (t2 * t2 - l2x3);
+        n1 += var * h1 * h1;
+        n2 += var * h2 * h2;
+      });
+      const double sigma1 = std::sqrt(Total(n1)) / tsj / std::pow(image.l1, 1.5);
+      const double sigma2 = std::sqrt(Total(n2)) / tsj / std::pow(image.l2, 1.5);
+      const double noise_asymmetry = std::sqrt(0.5 * (sigma1 * sigma1 + sigma2 * sigma2));
+      if (image.asymmetry > options_.max_asymmetry + 3 * noise_asymmetry) {
+        Reject(RejectReason::kAsymmetric);
+        return false;
+      }
     }
   }
 
@@ -831,19 +892,19 @@ bool CentroidDetector::Measure(const ImageView& frame, const Blob& blob, Detecti
         const double dy = v - c.y();
         if (dy * dy >= outer2) continue;
         const Pixel* row = row_at(v);
-        // This row's chord of the aperture.
-        const double half = std::sqrt(outer2 - dy * dy);
-        const int ua = std::max(u0, static_cast<int>(std::ceil(c.x() - half)));
-        const int ub = std::min(u1, static_cast<int>(std::floor(c.x() + half)));
+        // The aperture's pixels of this row: a mask over its bounding square.
+        const int ua = u0, ub = u1;
+        const float count = static_cast<float>(ub - ua + 1);
         const F8 fdy = Splat(static_cast<float>(dy));
         const F8 dy2 = fdy * fdy;
         const F8 py = fq0 + static_cast<float>(p2 * (v - c0.y()));
-        for (int u = ua; u <= ub; u += 8) {
-          const F8 dx = kLane + static_cast<float>(u - c.x());
-          const F8 plane = py + fp1 * (kLane + static_cast<float>(u - c0.x()));
+        F8 dx = kLane + static_cast<float>(ua - c.x()), pos = kLane;
+        F8 plane = py + fp1 * (kLane + static_cast<float>(ua - c0.x()));
+        const F8 plane_step = fp1 * 8.0f;
+        for (int u = ua; u <= ub; u += 8, dx += 8.0f, pos += 8.0f, plane += plane_step) {
           const F8 j = Load8(row, u, width, ref) - plane;
           const F8 r2 = dx * dx + dy2;
-          const I8 in = (kLane < static_cast<float>(ub - u + 1)) & (r2 < fouter2);
+          const I8 in = (pos < count) & (r2 < fouter2);
           const F8 r = Sqrt(r2);
           F8 a = fouter - r;
           a = a > 1.0f ? Splat(1.0f) : a;
@@ -941,7 +1002,7 @@ void CentroidDetector::MeasureBlobs(const ImageView& frame, int u0, int v0, int 
       continue;
     }
     Detection d;
-    if (!Measure<Pixel>(frame, blob, &d)) continue;
+    if (!Measure<Pixel>(frame, blob, shape.centroid, &d)) continue;
     d.prediction = prediction;
     d.eccentricity_px = eccentricity_px;
     d.uv -= eccentricity_px;

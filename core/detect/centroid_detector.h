@@ -224,7 +224,9 @@ class CentroidDetector {
   void MeasureBlobs(const ImageView& frame, int u0, int v0, int u1, int v1, int prediction,
                     const Eigen::Vector2d& eccentricity_px);
   template <class Pixel>
-  bool Measure(const ImageView& frame, const Blob& blob, Detection* out);
+  // `centroid`: the blob's binary centroid (from its moments).
+  bool Measure(const ImageView& frame, const Blob& blob, const Eigen::Vector2d& centroid,
+               Detection* out);
   template <class Pixel>
   Status Process(const ImageView& frame, std::span<const Prediction> predictions, bool full_frame);
   void Reject(RejectReason reason) { ++summary_.rejected[static_cast<int>(reason)]; }
