@@ -222,6 +222,8 @@ CentroidDetector::CentroidDetector(const DetectorOptions& options, int width, in
   // A blob's box grown by 2 holds at most this many pixels above the step.
   blobs_.resize(options.max_blobs);
   detections_.resize(options.max_detections);
+  tile_detections_.assign(tiles, -1);
+  next_detection_.resize(options.max_detections);
 }
 
 Status CentroidDetector::CheckFrame(const ImageView& frame) const {
@@ -1006,18 +1008,43 @@ void CentroidDetector::MeasureBlobs(const ImageView& frame, int u0, int v0, int 
     d.prediction = prediction;
     d.eccentricity_px = eccentricity_px;
     d.uv -= eccentricity_px;
+    const Eigen::Vector2d measured = d.uv + eccentricity_px;  // before the correction
     if (prediction >= 0) {
-      // Found before through an overlapping window: report once.
+      // Found before through an overlapping window: report once. The
+      // earlier detections within 1 px are in the tiles that the box
+      // measured +- 1 px touches (lists per tile: no search of them all).
       bool seen = false;
-      for (int k = 0; k < detection_count_ && !seen; ++k) {
-        seen = (detections_[k].uv + detections_[k].eccentricity_px - (d.uv + eccentricity_px))
-                   .squaredNorm() < 1.0;
+      const int tx0 = std::clamp(static_cast<int>(std::floor(measured.x() - 1)) / options_.tile_px,
+                                 0, tiles_x_ - 1);
+      const int tx1 = std::clamp(static_cast<int>(std::floor(measured.x() + 1)) / options_.tile_px,
+                                 0, tiles_x_ - 1);
+      const int ty0 = std::clamp(static_cast<int>(std::floor(measured.y() - 1)) / options_.tile_px,
+                                 0, tiles_y_ - 1);
+      const int ty1 = std::clamp(static_cast<int>(std::floor(measured.y() + 1)) / options_.tile_px,
+                                 0, tiles_y_ - 1);
+      for (int ty = ty0; ty <= ty1 && !seen; ++ty) {
+        for (int tx = tx0; tx <= tx1 && !seen; ++tx) {
+          for (int k = tile_detections_[static_cast<size_t>(ty) * tiles_x_ + tx]; k >= 0 && !seen;
+               k = next_detection_[k]) {
+            seen =
+                (detections_[k].uv + detections_[k].eccentricity_px - measured).squaredNorm() < 1.0;
+          }
+        }
       }
       if (seen) continue;
     }
     if (detection_count_ == options_.max_detections) {
       summary_.overflow = true;
       return;
+    }
+    if (prediction >= 0) {
+      const int tx = std::clamp(static_cast<int>(std::floor(measured.x())) / options_.tile_px, 0,
+                                tiles_x_ - 1);
+      const int ty = std::clamp(static_cast<int>(std::floor(measured.y())) / options_.tile_px, 0,
+                                tiles_y_ - 1);
+      int32_t& head = tile_detections_[static_cast<size_t>(ty) * tiles_x_ + tx];
+      next_detection_[detection_count_] = head;
+      head = detection_count_;
     }
     detections_[detection_count_++] = d;
     ++summary_.accepted;
@@ -1046,6 +1073,7 @@ Status CentroidDetector::Process(const ImageView& frame, std::span<const Predict
     MeasureBlobs<Pixel>(frame, 0, 0, width_ - 1, height_ - 1, -1, Eigen::Vector2d::Zero());
     return Status::Ok();
   }
+  std::fill(tile_detections_.begin(), tile_detections_.end(), -1);
   for (size_t k = 0; k < predictions.size(); ++k) {
     const Prediction& p = predictions[k];
     const double half = p.radius_px + options_.search_px;

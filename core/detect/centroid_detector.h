@@ -246,6 +246,9 @@ class CentroidDetector {
   std::vector<int32_t> run_next_;
   std::vector<Detection> detections_;
   int detection_count_ = 0;
+  // Windowed passes: the detections by tile of their position (heads, -1:
+  // none, and links), to find one already reported by an overlapping window.
+  std::vector<int32_t> tile_detections_, next_detection_;
   int track_calls_ = 0;
   DetectionSummary summary_;
 };
