@@ -224,7 +224,9 @@ class CentroidDetector {
   void MeasureBlobs(const ImageView& frame, int u0, int v0, int u1, int v1, int prediction,
                     const Eigen::Vector2d& eccentricity_px);
   template <class Pixel>
-  bool Measure(const ImageView& frame, const Blob& blob, Detection* out);
+  // `centroid`: the blob's binary centroid (from its moments).
+  bool Measure(const ImageView& frame, const Blob& blob, const Eigen::Vector2d& centroid,
+               Detection* out);
   template <class Pixel>
   Status Process(const ImageView& frame, std::span<const Prediction> predictions, bool full_frame);
   void Reject(RejectReason reason) { ++summary_.rejected[static_cast<int>(reason)]; }
@@ -242,9 +244,11 @@ class CentroidDetector {
   int blob_count_ = 0;
   std::vector<int32_t> run_blob_;
   std::vector<int32_t> run_next_;
-  std::vector<Eigen::Vector3f> region_;  // (du, dv, J) of the blob being measured
   std::vector<Detection> detections_;
   int detection_count_ = 0;
+  // Windowed passes: the detections by tile of their position (heads, -1:
+  // none, and links), to find one already reported by an overlapping window.
+  std::vector<int32_t> tile_detections_, next_detection_;
   int track_calls_ = 0;
   DetectionSummary summary_;
 };
