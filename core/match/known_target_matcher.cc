@@ -31,6 +31,7 @@ KnownTargetMatcher::KnownTargetMatcher(const MatchOptions& options, int max_targ
   targets_by_u_.resize(max_targets);
   order_.resize(max_detections);
   claims_.resize(max_detections);
+  near_.resize(max_detections);
   matches_.resize(max_targets);
 }
 
@@ -83,6 +84,16 @@ Status KnownTargetMatcher::Match(const Intrinsics& intrinsics, const Rigid3& cam
   const std::span<int> detections_sorted(order_.data(), static_cast<size_t>(nd));
   std::sort(detections_sorted.begin(), detections_sorted.end(),
             [&detections](int a, int b) { return detections[a].x() < detections[b].x(); });
+  for (int d = 0; d < nd; ++d) {
+    near_[d] = 0;
+    for (int i = LowerBound(targets_sorted, points, detections[d].x() - gate);
+         i < projected && projected_[targets_sorted[i]].x() <= detections[d].x() + gate; ++i) {
+      if ((projected_[targets_sorted[i]] - detections[d]).norm() < gate) {
+        near_[d] = 1;
+        break;
+      }
+    }
+  }
   // Nearest and second-nearest candidate of each target.
   for (int k = 0; k < projected; ++k) {
     const int t = targets_sorted[k];

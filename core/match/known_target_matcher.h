@@ -17,9 +17,9 @@
 // guessed; so no detection serves two targets. Detections are found per target by a sweep over the
 // detections sorted by u (O((targets + detections) log detections)).
 //
-// Not here yet: new targets (multi-view epipolar matching, triangulation,
-// new ids), persistence of ids across frames, re-orientation of a bumped
-// camera (issue 3).
+// New targets are multiview_matcher.h's, the persistence of ids and the
+// re-orientation of a bumped camera the pipeline's
+// (core/pipeline/measurement_pipeline.h).
 //
 // Real-time path: Match() allocates nothing once the matcher is sized for
 // max_targets and max_detections; one matcher per thread.
@@ -74,6 +74,10 @@ class KnownTargetMatcher {
     return {matches_.data(), static_cast<size_t>(match_count_)};
   }
   const MatchSummary& summary() const { return summary_; }
+  // Per detection of the last Match: whether some target's projection lies
+  // within gate_px of it (such a detection may be a known target left out
+  // as ambiguous; a new-target search must not take it).
+  bool near_projection(int detection) const { return near_[detection] != 0; }
 
  private:
   KnownTargetMatcher(const MatchOptions& options, int max_targets, int max_detections);
@@ -85,8 +89,9 @@ class KnownTargetMatcher {
   std::vector<int> order_;  // detections sorted by u
   std::vector<int> best_;   // per target: nearest detection or -1
   std::vector<double> best_distance_;
-  std::vector<int> claims_;        // per detection: targets choosing it
-  std::vector<int> targets_by_u_;  // projected targets sorted by u
+  std::vector<int> claims_;          // per detection: targets choosing it
+  std::vector<unsigned char> near_;  // per detection: a projection within the gate
+  std::vector<int> targets_by_u_;    // projected targets sorted by u
   std::vector<TargetMatch> matches_;
   int match_count_ = 0;
   MatchSummary summary_;
