@@ -2,6 +2,9 @@
 
 #include <algorithm>
 #include <chrono>
+#include <climits>
+#include <cmath>
+#include <optional>
 #include <set>
 #include <string>
 
@@ -26,6 +29,15 @@ Status PipelineOptions::Validate() const {
   }
   if (Status s = adjustment.Validate(); !s.ok()) return Error{"solver: " + s.message()};
   if (!(min_sigma_px > 0)) return Error{"min_sigma_px must be positive"};
+  if (Status s = multiview.Validate(); !s.ok()) return Error{"new targets: " + s.message()};
+  if (max_new_targets < 0) return Error{"max_new_targets must be >= 0"};
+  if (new_target_timeout < 1) return Error{"new_target_timeout must be >= 1"};
+  if (max_new_candidates < 0) return Error{"max_new_candidates must be >= 0"};
+  if (!(bump.max_matched_fraction >= 0 && bump.max_matched_fraction < 1) ||
+      !(bump.min_others_fraction > bump.max_matched_fraction) || bump.min_control < 4 ||
+      !(bump.accept_fraction > 0 && bump.accept_fraction <= 1) || bump.min_projected < 1) {
+    return Error{"bump detection options out of range"};
+  }
   if (threads < 1 || threads > 16) {
     return Error{"threads must be 1..16, got " + std::to_string(threads)};
   }
@@ -66,7 +78,27 @@ Result<std::unique_ptr<MeasurementPipeline>> MeasurementPipeline::Create(
     p->known_.push_back({t.id, t.xyz});
     p->diameter_.push_back(t.diameter);
   }
+  p->cell_points_ = static_cast<int>(net.points.size());
+  int64_t max_id = INT64_MIN;
+  for (const CellTarget& t : targets) max_id = std::max(max_id, t.id);
+  p->next_id_ = max_id + 1;
+  for (int s = 0; s < options.max_new_targets; ++s) {
+    Point slot;  // inactive until used: no active observation
+    slot.id = kNoTarget;
+    net.points.push_back(slot);
+    p->known_.push_back({kNoTarget, Eigen::Vector3d::Zero()});
+    p->diameter_.push_back(targets.front().diameter);
+  }
   p->points_ = static_cast<int>(net.points.size());
+  p->live_.assign(p->points_, 0);
+  std::fill(p->live_.begin(), p->live_.begin() + p->cell_points_, 1);
+  p->last_seen_.assign(p->points_, 0);
+  p->confirmed_ = p->live_;
+  p->known_list_.resize(p->points_);
+  p->known_point_.resize(p->points_);
+  for (int i = 0; i < p->cell_points_; ++i) {
+    if (targets[i].control) p->control_points_.push_back(i);
+  }
   // Every camera-target pair: the frame's matches are the active ones.
   for (int j = 0; j < static_cast<int>(net.cameras.size()); ++j) {
     for (int i = 0; i < p->points_; ++i) {
@@ -88,6 +120,25 @@ Result<std::unique_ptr<MeasurementPipeline>> MeasurementPipeline::Create(
     p->matchers_.push_back(std::move(m).value());
   }
   p->uv_.resize(options.detector.max_detections);
+  const int nc = static_cast<int>(net.cameras.size());
+  p->max_detections_ = options.detector.max_detections;
+  p->input_.resize(nc);
+  p->labels_.assign(static_cast<size_t>(nc) * p->max_detections_, kNoTarget);
+  p->label_count_.assign(nc, 0);
+  const int mc = options.max_new_candidates;
+  Result<MultiViewMatcher> mv =
+      MultiViewMatcher::Create(options.multiview, nc, mc,
+                               std::max(64, 16 * options.max_new_targets), options.max_new_targets);
+  if (!mv.ok()) return mv.error();
+  p->multiview_ = std::move(mv).value();
+  p->mv_cameras_.resize(nc);
+  p->mv_uv_.resize(static_cast<size_t>(nc) * mc);
+  p->mv_sigma_.resize(static_cast<size_t>(nc) * mc);
+  p->mv_index_.resize(static_cast<size_t>(nc) * mc);
+  p->bumped_.assign(nc, 0);
+  p->matched_fraction_.assign(nc, 0.0);
+  p->job_control_.resize(p->control_points_.size());
+  p->job_uv_.resize(p->max_detections_);
   p->predictions_.assign(net.cameras.size(), std::vector<Prediction>(p->points_));
   p->prediction_count_.assign(net.cameras.size(), 0);
   p->camera_ok_.assign(net.cameras.size(), 0);
@@ -104,6 +155,10 @@ Result<std::unique_ptr<MeasurementPipeline>> MeasurementPipeline::Create(
   for (int w = 0; w < workers; ++w) {
     p->workers_.emplace_back([raw = p.get(), w] { raw->WorkerLoop(w); });
   }
+  if (options.bump.enabled) {
+    p->job_ready_ = std::make_unique<std::counting_semaphore<4>>(0);
+    p->resection_thread_ = std::thread([raw = p.get()] { raw->ResectionLoop(); });
+  }
   return p;
 }
 
@@ -111,6 +166,27 @@ MeasurementPipeline::~MeasurementPipeline() {
   stop_.store(true);
   for (size_t w = 0; w < workers_.size(); ++w) work_->release();
   for (std::thread& t : workers_) t.join();
+  if (resection_thread_.joinable()) {
+    job_ready_->release();
+    resection_thread_.join();
+  }
+}
+
+void MeasurementPipeline::ResectionLoop() noexcept {
+  for (;;) {
+    job_ready_->acquire();
+    if (stop_.load()) return;
+    if (mail_.load(std::memory_order_acquire) != kMailPosted) continue;
+    try {
+      job_result_ = RobustResection(
+          job_intrinsics_, job_width_, job_height_, job_start_,
+          std::span<const Eigen::Vector3d>(job_control_.data(), job_control_.size()),
+          std::span<const Eigen::Vector2d>(job_uv_.data(), job_uv_count_), options_.bump.resection);
+    } catch (...) {  // OpenCV throws on degenerate input
+      job_result_ = ResectionResult{};
+    }
+    mail_.store(kMailDone, std::memory_order_release);
+  }
 }
 
 Status MeasurementPipeline::SetAdjustmentOptions(const AdjustmentOptions& options) {
@@ -160,6 +236,7 @@ void MeasurementPipeline::Predict(int j) noexcept {
           : camera.intrinsics[photogrammetric_index::kC] / camera.intrinsics.pixel_size_mm[0];
   int n = 0;
   for (int i = 0; i < points_; ++i) {
+    if (!live_[i]) continue;
     const Eigen::Vector3d xc = camera.cam_from_world * known_[i].point_in_world;
     if (!(xc.z() > 0)) continue;
     const std::optional<Eigen::Vector2d> uv = Project(camera.intrinsics, xc);
@@ -181,7 +258,7 @@ void MeasurementPipeline::DetectCamera(int j) noexcept {
     camera_ok_[j] = 0;
     return;
   }
-  if (options_.windowed) {
+  if (options_.windowed && !bumped_[j]) {  // a bumped camera: full frame
     Predict(j);
     detect_status_[j] = detectors_[j].Track(
         image.view, std::span<const Prediction>(predictions_[j].data(), prediction_count_[j]));
@@ -222,37 +299,246 @@ const output::FrameOutput& MeasurementPipeline::Process(std::span<const CameraIm
   }
   for (size_t w = 0; w < workers_.size(); ++w) done_->acquire();
   const Clock::time_point t1 = Clock::now();
-
-  // 2. Correspondence: the targets where they were last measured.
-  std::fill(active_.begin(), active_.end(), 0);
-  int cameras_used = 0;
   for (int j = 0; j < n_cameras; ++j) {
+    input_[j].present = camera_ok_[j] != 0;
+    input_[j].detections =
+        camera_ok_[j] ? detectors_[j].detections() : std::span<const Detection>();
+  }
+  return Measure(t0, t1, sync_us);
+}
+
+const output::FrameOutput& MeasurementPipeline::ProcessDetections(
+    std::span<const CameraDetections> detections, uint64_t sequence, int64_t capture_time_ns,
+    float sync_us) noexcept {
+  const Clock::time_point t0 = Clock::now();
+  output::FrameOutput& f = frame_;
+  f.sequence = sequence;
+  f.capture_time_ns = capture_time_ns;
+  f.flags = 0;
+  for (int j = 0; j < cameras(); ++j) {
+    input_[j] = j < static_cast<int>(detections.size()) ? detections[j] : CameraDetections{};
+    camera_ok_[j] = input_[j].present ? 1 : 0;
+  }
+  return Measure(t0, t0, sync_us);
+}
+
+const output::FrameOutput& MeasurementPipeline::Measure(Clock0 t0, Clock0 t1,
+                                                        float sync_us) noexcept {
+  const int n_cameras = cameras();
+  output::FrameOutput& f = frame_;
+  ++frame_count_;
+  const int max_d = max_detections_;
+  // 2a. A re-orientation that came back: its camera is matched with the new
+  // pose in this frame set and rejoins if that fits.
+  int candidate = -1;
+  Rigid3 candidate_pose;
+  if (options_.bump.enabled && mail_.load(std::memory_order_acquire) == kMailDone) {
+    if (job_result_.ok && bumped_[job_camera_]) {
+      candidate = job_camera_;
+      candidate_pose = job_result_.cam_from_world;
+    }
+    mail_.store(kMailIdle, std::memory_order_release);
+  }
+  // The live targets where they were last measured.
+  int nk = 0;
+  for (int i = 0; i < points_; ++i) {
+    if (!live_[i]) continue;
+    known_list_[nk] = known_[i];
+    known_point_[nk++] = i;
+  }
+  const std::span<const KnownTarget> known(known_list_.data(), static_cast<size_t>(nk));
+
+  // 2b. Known targets, per camera.
+  std::fill(active_.begin(), active_.end(), 0);
+  for (int j = 0; j < n_cameras; ++j) {
+    matched_fraction_[j] = -1;  // not judged
+    label_count_[j] = 0;
     if (!camera_ok_[j]) {
       f.flags |= output::kFrameCameraMissing;
       continue;
     }
-    const Camera& camera = network_.cameras[j];
-    const std::span<const Detection> detections = detectors_[j].detections();
+    const std::span<const Detection> detections = input_[j].detections;
     const int n = static_cast<int>(std::min(detections.size(), uv_.size()));
+    label_count_[j] = n;
+    std::fill_n(labels_.begin() + static_cast<size_t>(j) * max_d, n, kNoTarget);
+    if (bumped_[j] && j != candidate) continue;  // its pose is lost: nothing to match
+    const Camera& camera = network_.cameras[j];
+    const Rigid3& pose = j == candidate ? candidate_pose : camera.cam_from_world;
     for (int k = 0; k < n; ++k) uv_[k] = detections[k].uv;
     const Status matched =
-        matchers_[j].Match(camera.intrinsics, camera.cam_from_world, camera.width, camera.height,
-                           known_, std::span<const Eigen::Vector2d>(uv_.data(), n));
+        matchers_[j].Match(camera.intrinsics, pose, camera.width, camera.height, known,
+                           std::span<const Eigen::Vector2d>(uv_.data(), n));
     if (!matched.ok()) {
       camera_ok_[j] = 0;
+      label_count_[j] = 0;
       f.flags |= output::kFrameCameraMissing;
       continue;
     }
-    // A camera contributes when some target was matched in it.
-    cameras_used += matchers_[j].matches().empty() ? 0 : 1;
+    const MatchSummary& ms = matchers_[j].summary();
+    if (ms.projected >= options_.bump.min_projected) {
+      matched_fraction_[j] = static_cast<double>(ms.matched) / ms.projected;
+    }
+  }
+
+  // 2c. Bumped cameras: judged before their matches reach the network.
+  if (options_.bump.enabled) {
+    const PipelineOptions::Bump& b = options_.bump;
+    for (int j = 0; j < n_cameras; ++j) {
+      if (!camera_ok_[j]) continue;
+      if (j == candidate) {
+        const Camera& camera = network_.cameras[j];
+        int control_projected = 0;
+        for (int i : control_points_) {
+          const std::optional<Eigen::Vector2d> uv =
+              Project(camera.intrinsics, candidate_pose * known_[i].point_in_world);
+          control_projected += uv && uv->x() > -0.5 && uv->y() > -0.5 &&
+                                       uv->x() < camera.width - 0.5 && uv->y() < camera.height - 0.5
+                                   ? 1
+                                   : 0;
+        }
+        int control_matched = 0;
+        double sum_sq = 0;
+        for (const TargetMatch& m : matchers_[j].matches()) {
+          if (!network_.points[known_point_[m.target]].is_control) continue;
+          ++control_matched;
+          sum_sq += m.distance_px * m.distance_px;
+        }
+        const double rms =
+            control_matched > 0 ? std::sqrt(sum_sq / (2.0 * control_matched)) : 1e300;
+        if (control_matched >= b.min_control &&
+            control_matched >= b.accept_fraction * control_projected &&
+            rms < 0.5 * options_.match.gate_px) {
+          bumped_[j] = 0;
+          network_.cameras[j].cam_from_world = candidate_pose;
+          ++reorientations_;
+        }
+        continue;
+      }
+      if (bumped_[j] || matched_fraction_[j] < 0 ||
+          matched_fraction_[j] >= b.max_matched_fraction) {
+        continue;
+      }
+      int good_others = 0;
+      for (int k = 0; k < n_cameras; ++k) {
+        good_others +=
+            k != j && !bumped_[k] && matched_fraction_[k] > b.min_others_fraction ? 1 : 0;
+      }
+      if (good_others >= 2) bumped_[j] = 1;
+    }
+    // A job for a bumped camera when the mailbox is free (round robin).
+    if (mail_.load(std::memory_order_acquire) == kMailIdle) {
+      for (int step = 1; step <= n_cameras; ++step) {
+        const int j = (std::max(job_camera_, 0) + step) % n_cameras;
+        if (!bumped_[j] || !camera_ok_[j]) continue;
+        const Camera& camera = network_.cameras[j];
+        job_camera_ = j;
+        job_intrinsics_ = camera.intrinsics;
+        job_width_ = camera.width;
+        job_height_ = camera.height;
+        job_start_ = camera.cam_from_world;
+        for (size_t c = 0; c < control_points_.size(); ++c) {
+          job_control_[c] = known_[control_points_[c]].point_in_world;
+        }
+        job_uv_count_ = label_count_[j];
+        for (int k = 0; k < job_uv_count_; ++k) job_uv_[k] = input_[j].detections[k].uv;
+        mail_.store(kMailPosted, std::memory_order_release);
+        job_ready_->release();
+        break;
+      }
+    }
+  }
+  for (int j = 0; j < n_cameras; ++j) {
+    if (camera_ok_[j] && bumped_[j]) f.flags |= output::kFrameCameraMissing;
+  }
+
+  // 2d. The known targets' observations.
+  for (int j = 0; j < n_cameras; ++j) {
+    if (!camera_ok_[j] || bumped_[j]) continue;
+    const std::span<const Detection> detections = input_[j].detections;
     for (const TargetMatch& m : matchers_[j].matches()) {
-      const int o = j * points_ + m.target;
+      const int i = known_point_[m.target];
+      const int o = j * points_ + i;
       const Detection& d = detections[m.detection];
       Observation& obs = network_.observations[o];
       obs.uv = d.uv;
       obs.sigma_px = d.sigma_px.cwiseMax(options_.min_sigma_px);
       active_[o] = 1;
+      labels_[static_cast<size_t>(j) * max_d + m.detection] = known_[i].id;
     }
+  }
+
+  // 2e. New targets from the detections no known target claimed nor could
+  // be.
+  if (live_slots_ < options_.max_new_targets) {
+    const int mc = options_.max_new_candidates;
+    int usable = 0;
+    for (int j = 0; j < n_cameras; ++j) {
+      MultiViewCamera& c = mv_cameras_[j];
+      c.usable = false;
+      c.uv = {};
+      c.sigma_px = {};
+      if (!camera_ok_[j] || bumped_[j]) continue;
+      const std::span<const Detection> detections = input_[j].detections;
+      const size_t base = static_cast<size_t>(j) * mc;
+      int m = 0;
+      bool overflow = false;
+      for (int k = 0; k < label_count_[j]; ++k) {
+        if (labels_[static_cast<size_t>(j) * max_d + k] != kNoTarget ||
+            matchers_[j].near_projection(k)) {
+          continue;
+        }
+        if (m == mc) {
+          overflow = true;
+          break;
+        }
+        mv_uv_[base + m] = detections[k].uv;
+        mv_sigma_[base + m] = detections[k].sigma_px.cwiseMax(options_.min_sigma_px);
+        mv_index_[base + m] = k;
+        ++m;
+      }
+      if (overflow || m == 0) continue;
+      const Camera& camera = network_.cameras[j];
+      c.intrinsics = &camera.intrinsics;
+      c.cam_from_world = camera.cam_from_world;
+      c.width = camera.width;
+      c.height = camera.height;
+      c.uv = std::span<const Eigen::Vector2d>(mv_uv_.data() + base, m);
+      c.sigma_px = std::span<const Eigen::Vector2d>(mv_sigma_.data() + base, m);
+      c.usable = true;
+      ++usable;
+    }
+    if (usable >= 2 && multiview_.Match(mv_cameras_).ok()) {
+      int slot = cell_points_;
+      for (int t = 0; t < multiview_.targets(); ++t) {
+        while (slot < points_ && live_[slot]) ++slot;
+        if (slot == points_) break;
+        const int64_t id = next_id_++;
+        live_[slot] = 1;
+        confirmed_[slot] = 0;
+        ++live_slots_;
+        last_seen_[slot] = frame_count_;
+        known_[slot] = {id, multiview_.target_xyz(t)};
+        network_.points[slot].id = id;
+        network_.points[slot].xyz = multiview_.target_xyz(t);
+        for (int j = 0; j < n_cameras; ++j) {
+          const int d = multiview_.detection(t, j);
+          if (d < 0) continue;
+          const int k = mv_index_[static_cast<size_t>(j) * mc + d];
+          const Detection& det = input_[j].detections[k];
+          Observation& obs = network_.observations[j * points_ + slot];
+          obs.uv = det.uv;
+          obs.sigma_px = det.sigma_px.cwiseMax(options_.min_sigma_px);
+          active_[j * points_ + slot] = 1;
+          labels_[static_cast<size_t>(j) * max_d + k] = id;
+        }
+      }
+    }
+  }
+  // A camera contributes when some target was matched in it.
+  int cameras_used = 0;
+  for (int j = 0; j < n_cameras; ++j) {
+    const auto first = active_.begin() + static_cast<ptrdiff_t>(j) * points_;
+    cameras_used += std::find(first, first + points_, 1) != first + points_ ? 1 : 0;
   }
   const Clock::time_point t2 = Clock::now();
 
@@ -260,6 +546,9 @@ const output::FrameOutput& MeasurementPipeline::Process(std::span<const CameraIm
   for (int i = 0; i < points_; ++i) previous_xyz_[i] = network_.points[i].xyz;
   for (int j = 0; j < n_cameras; ++j) previous_pose_[j] = network_.cameras[j].cam_from_world;
   const Solution& s = adjuster_.Solve(&network_, active_);
+  for (int j = 0; j < n_cameras; ++j) {  // a bumped camera keeps its (lost) pose
+    if (bumped_[j]) network_.cameras[j].cam_from_world = previous_pose_[j];
+  }
   bool finite = true;
   for (const Point& p : network_.points) finite = finite && p.xyz.allFinite();
   for (const Camera& c : network_.cameras) {
@@ -270,6 +559,7 @@ const output::FrameOutput& MeasurementPipeline::Process(std::span<const CameraIm
   const Clock::time_point t3 = Clock::now();
 
   // 4. Output; the next frame's predictions.
+  f.targets.resize(points_);  // within the reserved capacity
   solution_output_.Fill(network_, s, &f);
   if (!s.summary.converged) f.flags |= output::kFrameNotConverged;
   if (failed || cameras_used < 2) {
@@ -287,13 +577,42 @@ const output::FrameOutput& MeasurementPipeline::Process(std::span<const CameraIm
     }
   }
   for (int i = 0; i < points_; ++i) {
-    if (f.targets[i].flags & output::kTargetMeasured) {
+    if (!live_[i]) continue;
+    const bool measured = (f.targets[i].flags & output::kTargetMeasured) != 0;
+    const bool slot = i >= cell_points_;
+    if (slot && !confirmed_[i] && last_seen_[i] < frame_count_) {
+      // Tentative: acquired in the last frame set; confirmed when measured
+      // again now, else freed at once (a chance alignment of glints).
+      if (measured) {
+        confirmed_[i] = 1;
+      } else {
+        last_seen_[i] = 0;
+      }
+    }
+    if (measured) {
       known_[i].point_in_world = network_.points[i].xyz;
+      last_seen_[i] = frame_count_;
     } else if (!network_.points[i].is_control) {
       // Not measured now: predict from where it was last measured (the
       // adjuster keeps a point it could not solve at its start value).
       network_.points[i].xyz = known_[i].point_in_world;
     }
+    if (slot && (last_seen_[i] == 0 || frame_count_ - last_seen_[i] >=
+                                           static_cast<uint64_t>(options_.new_target_timeout))) {
+      live_[i] = 0;  // freed; its id is retired
+      --live_slots_;
+      known_[i].id = kNoTarget;
+      network_.points[i].id = kNoTarget;
+    }
+  }
+  // The cell's targets, then the live new ones.
+  int emitted = 0;
+  for (int i = 0; i < points_; ++i) {
+    if (live_[i] && confirmed_[i]) f.targets[emitted++] = f.targets[i];
+  }
+  f.targets.resize(emitted);
+  for (int j = 0; j < n_cameras; ++j) {
+    if (bumped_[j]) camera_ok_[j] = 0;
   }
   const Clock::time_point t4 = Clock::now();
   f.solver.latency.sync = sync_us;

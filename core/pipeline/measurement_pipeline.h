@@ -31,10 +31,40 @@
 // that is not measured keeps its last coordinates as the prediction for
 // the next frame (the matcher's gate must cover its motion meanwhile).
 //
-// Not here (issue 3): new targets (multi-view matching: every target must
-// be in the cell's list), re-orientation of a bumped camera by robust
-// resection (its targets then stay unmatched: the camera drops out, the
-// rest goes on).
+// New targets (not in the cell's list): after the known targets, the
+// detections left unused in the cameras that contribute (and not within
+// the gate of any known target's projection) go to the MultiViewMatcher
+// (epipolar candidates across all camera pairs, triangulation,
+// verification, unambiguous acceptance only). Each accepted target takes
+// one of max_new_targets preallocated slots (points of the live network
+// with every camera pair in its structure, inactive while free) and a new
+// persistent id above every cell id (never reused); from then on it is
+// tracked like the part's targets. It is tentative until measured again in
+// the next frame set (then confirmed and reported among the part's
+// targets, same flags), else freed at once: two glints that happen to lie
+// on each other's epipolar line (a few per hundred frame sets with ten
+// glints per camera) never reach the output. A confirmed target not
+// measured for new_target_timeout frame sets is freed (its id retired).
+// FrameOutput::targets lists the cell's targets in the cell's order, then
+// the confirmed new targets in slot order; labels() has tentative ones too.
+//
+// Bumped camera: a camera in which fewer than bump.max_matched_fraction of
+// its projected known targets match, while at least two other cameras
+// match more than bump.min_others_fraction, is taken out (its matches are
+// discarded before they reach the network; it contributes nothing; frames
+// carry kFrameCameraMissing) and centroided in full frame. Its detections
+// and the control go to a re-orientation thread the pipeline owns
+// (RobustResection, core/match/resection.h: offset vote, solvePnPRansac,
+// refinement); the job is handed over and the result taken back through an
+// atomic mailbox, the frame path never waits. The result is checked on the
+// next frame set with the normal gate: the camera rejoins when at least
+// bump.min_control control targets and bump.accept_fraction of the
+// projected ones match with an RMS below half the gate; else a new job is
+// posted. The rest of the network goes on meanwhile.
+//
+// ProcessDetections() runs the same stages from given detections (no
+// centroiding): tests and benchmarks drive correspondence and adjustment
+// with it.
 //
 // Real-time path: Process allocates nothing, takes no lock a slower thread
 // holds (the workers are woken by semaphores and only run centroiding) and
@@ -43,6 +73,8 @@
 
 #include <Eigen/Core>
 #include <atomic>
+#include <chrono>
+#include <climits>
 #include <cstdint>
 #include <memory>
 #include <semaphore>
@@ -57,6 +89,8 @@
 #include "core/common/result.h"
 #include "core/detect/centroid_detector.h"
 #include "core/match/known_target_matcher.h"
+#include "core/match/multiview_matcher.h"
+#include "core/match/resection.h"
 #include "core/network/network.h"
 #include "core/pipeline/frame_output.h"
 #include "core/pipeline/solution_output.h"
@@ -86,9 +120,34 @@ struct PipelineOptions {
   // (CentroidDetector::Track: a full-frame pass on the first frame set and
   // every detector.full_frame_interval-th), else every frame in full.
   bool windowed = true;
+  // New targets: slots, the matcher's gates, frame sets unseen before a
+  // slot is freed, candidate detections per camera (a camera with more
+  // unused detections takes no part in that frame set's search).
+  int max_new_targets = 64;
+  MultiViewOptions multiview;
+  int new_target_timeout = 10;
+  int max_new_candidates = 1024;
+  struct Bump {
+    bool enabled = true;
+    int min_projected = 8;  // fewer known targets projected: no judgement
+    double max_matched_fraction = 0.3;
+    double min_others_fraction = 0.6;
+    int min_control = 6;
+    double accept_fraction = 0.6;
+    ResectionOptions resection;
+  } bump;
 
   Status Validate() const;
 };
+
+// One camera's detections of a frame set (ProcessDetections); absent when
+// !present.
+struct CameraDetections {
+  bool present = false;
+  std::span<const Detection> detections;
+};
+
+inline constexpr int64_t kNoTarget = INT64_MIN;
 
 // One camera's image of a frame set; absent when !present.
 struct CameraImage {
@@ -98,6 +157,8 @@ struct CameraImage {
 };
 
 class MeasurementPipeline {
+  using Clock0 = std::chrono::steady_clock::time_point;
+
  public:
   // `cameras`: the cell's cameras (calibration, image size, starting pose;
   // `fixed` is set from the datum). Errors: invalid options, no cameras, a
@@ -114,6 +175,23 @@ class MeasurementPipeline {
   // the sync stage). The output stays valid until the next call.
   const output::FrameOutput& Process(std::span<const CameraImage> images, uint64_t sequence,
                                      int64_t capture_time_ns, float sync_us = 0) noexcept;
+  // The same from detections (uv, sigma_px; no centroiding), in camera
+  // order. The detections must stay valid until the next call.
+  const output::FrameOutput& ProcessDetections(std::span<const CameraDetections> detections,
+                                               uint64_t sequence, int64_t capture_time_ns,
+                                               float sync_us = 0) noexcept;
+  // Per camera, from the last frame set: the id given to each of its
+  // detections (in their order), or kNoTarget.
+  std::span<const int64_t> labels(int camera) const {
+    return {labels_.data() + static_cast<size_t>(camera) * max_detections_,
+            static_cast<size_t>(label_count_[camera])};
+  }
+  // Per camera: taken out as bumped (until a re-orientation is accepted).
+  bool camera_bumped(int camera) const { return bumped_[camera] != 0; }
+  // Re-orientations accepted so far (all cameras).
+  int reorientations() const { return reorientations_; }
+  const MultiViewSummary& multiview_summary() const { return multiview_.summary(); }
+  int live_new_targets() const { return live_slots_; }
 
   // New solver / matching settings (SIGHUP): from the next frame set.
   Status SetAdjustmentOptions(const AdjustmentOptions& options);
@@ -144,6 +222,8 @@ class MeasurementPipeline {
   void DetectCamera(int j) noexcept;
   void Predict(int j) noexcept;
   void WorkerLoop(int worker) noexcept;
+  void ResectionLoop() noexcept;
+  const output::FrameOutput& Measure(Clock0 t0, Clock0 t1, float sync_us) noexcept;
 
   PipelineOptions options_;
   Network network_;
@@ -166,6 +246,40 @@ class MeasurementPipeline {
   std::vector<Rigid3> previous_pose_;
   // Observation index of (camera j, point i): j * points + i.
   int points_ = 0;
+  int cell_points_ = 0;  // then max_new_targets slots
+  int max_detections_ = 0;
+  int64_t next_id_ = 0;
+  uint64_t frame_count_ = 0;
+  std::vector<CameraDetections> input_;   // per camera, this frame set
+  std::vector<unsigned char> live_;       // per point: cell, or slot in use
+  std::vector<uint64_t> last_seen_;       // per point: frame measured last
+  std::vector<unsigned char> confirmed_;  // per point: cell, or new and measured twice
+  int live_slots_ = 0;
+  std::vector<KnownTarget> known_list_;  // live points, compact
+  std::vector<int> known_point_;         // its point index
+  std::vector<int64_t> labels_;          // camera x max_detections
+  std::vector<int> label_count_;
+  std::vector<int> control_points_;  // point indices of the control
+  MultiViewMatcher multiview_;
+  std::vector<MultiViewCamera> mv_cameras_;
+  std::vector<Eigen::Vector2d> mv_uv_, mv_sigma_;  // camera x max_new_candidates
+  std::vector<int> mv_index_;                      // its detection index
+  // Bumped cameras and the re-orientation mailbox.
+  std::vector<unsigned char> bumped_;
+  std::vector<double> matched_fraction_;
+  int reorientations_ = 0;
+  enum : int { kMailIdle, kMailPosted, kMailDone };
+  std::atomic<int> mail_{kMailIdle};
+  int job_camera_ = -1;
+  std::vector<Eigen::Vector3d> job_control_;
+  std::vector<Eigen::Vector2d> job_uv_;
+  int job_uv_count_ = 0;
+  Rigid3 job_start_;
+  Intrinsics job_intrinsics_;
+  int job_width_ = 0, job_height_ = 0;
+  ResectionResult job_result_;
+  std::thread resection_thread_;
+  std::unique_ptr<std::counting_semaphore<4>> job_ready_;
 
   // Centroiding workers.
   std::span<const CameraImage> images_;

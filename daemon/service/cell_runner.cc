@@ -249,7 +249,8 @@ Result<std::unique_ptr<CellRunner>> CellRunner::Create(const config::CellConfig&
   }
   r->models_ = cameras;
   const std::vector<CellTarget> targets = TargetsFromCell(cell);
-  r->targets_ = targets.size();
+  // The cell's targets and the pipeline's new-target slots.
+  r->targets_ = targets.size() + static_cast<size_t>(pipeline_options->max_new_targets);
   Result<std::unique_ptr<MeasurementPipeline>> pipeline =
       MeasurementPipeline::Create(cameras, targets, *pipeline_options);
   if (!pipeline.ok()) return Error{cell.source + ": " + pipeline.error().message};
