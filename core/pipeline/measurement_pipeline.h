@@ -42,8 +42,9 @@
 // tracked like the part's targets. It is tentative until measured again in
 // the next frame set (then confirmed and reported among the part's
 // targets, same flags), else freed at once: two glints that happen to lie
-// on each other's epipolar line (a few per hundred frame sets with ten
-// glints per camera) never reach the output. A confirmed target not
+// on each other's epipolar line (0.3-1.3 per frame set in
+// tests/core/correspondence_sequence_test.cc: ten glints per camera, 0.5 px
+// gates, 4-8 cameras) never reach the output. A confirmed target not
 // measured for new_target_timeout frame sets is freed (its id retired).
 // FrameOutput::targets lists the cell's targets in the cell's order, then
 // the confirmed new targets in slot order; labels() has tentative ones too.
@@ -57,7 +58,7 @@
 // (RobustResection, core/match/resection.h: offset vote, solvePnPRansac,
 // refinement); the job is handed over and the result taken back through an
 // atomic mailbox, the frame path never waits. The result is checked on the
-// next frame set with the normal gate: the camera rejoins when at least
+// frame set that picks it up, with the normal gate: the camera rejoins when at least
 // bump.min_control control targets and bump.accept_fraction of the
 // projected ones match with an RMS below half the gate; else a new job is
 // posted. The rest of the network goes on meanwhile.
@@ -66,9 +67,11 @@
 // centroiding): tests and benchmarks drive correspondence and adjustment
 // with it.
 //
-// Real-time path: Process allocates nothing, takes no lock a slower thread
-// holds (the workers are woken by semaphores and only run centroiding) and
-// does no I/O. Create allocates. Process is called from one thread.
+// Real-time path: Process and ProcessDetections allocate nothing, take no
+// lock a slower thread holds (the workers are woken by semaphores and only
+// run centroiding; the re-orientation thread, which allocates, is handed
+// its job through an atomic mailbox) and do no I/O. Create allocates. Process is called from one
+// thread.
 #pragma once
 
 #include <Eigen/Core>

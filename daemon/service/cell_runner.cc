@@ -203,6 +203,9 @@ Result<PipelineOptions> PipelineOptionsFromCell(const config::CellConfig& cell) 
       static_cast<int>(std::ceil(kPi / 4 * d.max_diameter_px * d.max_diameter_px));
   o.detector.min_fill = d.min_circularity;
   o.detector.max_detections = d.max_targets_per_camera;
+  // New targets (multi-view matching) are off in the daemon until the cell
+  // file has a key for them: its outputs list the cell's targets only.
+  o.max_new_targets = 0;
   if (Status s = o.Validate(); !s.ok()) return Error{s.message()};
   return o;
 }
