@@ -44,6 +44,7 @@ struct Spec {
   int fresh = 20;  // new targets, appearing mid-sequence
   int frames = 300;
   int bump_camera = -1;  // bumped at frames / 2
+  double bump_deg = 0.5;
   uint64_t seed = 1;
 };
 
@@ -99,7 +100,7 @@ Scene MakeScene(const Spec& spec) {
   }
   if (spec.bump_camera >= 0) {
     const Eigen::Vector3d axis = rng.Normal3(1.0).normalized();
-    const Eigen::Matrix3d d = RotationFromVector(axis * (0.5 * kPi / 180));
+    const Eigen::Matrix3d d = RotationFromVector(axis * (spec.bump_deg * kPi / 180));
     const Rigid3& p = s.cameras[spec.bump_camera].cam_from_world;
     s.bumped_pose = {d * p.rotation, d * p.translation};  // turned about its centre
   }
@@ -370,7 +371,10 @@ void Check(const Spec& spec, const Figures& fig) {
   EXPECT_LE(fig.worst_latency, 1);
   EXPECT_LE(fig.worst_output_latency, 1);
   EXPECT_EQ(fig.junk_emitted, 0);
-  if (spec.bump_camera >= 0) {
+  if (spec.bump_camera >= 0 && spec.bump_deg < 0.1) {
+    // Within the gate: the network re-orients it every frame set anyway.
+    EXPECT_LT(fig.pose_error_deg, 0.01);
+  } else if (spec.bump_camera >= 0) {
     EXPECT_EQ(fig.bump_detected_after, 0);
     EXPECT_GE(fig.rejoined_after, 1);
     EXPECT_LE(fig.rejoined_after, 5);
@@ -417,6 +421,21 @@ TEST(CorrespondenceSequence, EightCamerasLargeCell) {
   spec.frames = 300;
   spec.bump_camera = 7;
   spec.seed = 37;
+  Check(spec, RunSequence(spec));
+}
+
+// A small bump (0.03 deg: ~1 px, inside the gate) is not a lost pose: the
+// camera keeps matching and the adjustment re-orients it.
+TEST(CorrespondenceSequence, SmallBumpIsAbsorbed) {
+  Spec spec;
+  spec.cameras = 5;
+  spec.control = 16;
+  spec.part = 60;
+  spec.fresh = 10;
+  spec.frames = 300;
+  spec.bump_camera = 1;
+  spec.bump_deg = 0.03;
+  spec.seed = 41;
   Check(spec, RunSequence(spec));
 }
 
