@@ -252,7 +252,7 @@ Figures RunSequence(const Spec& spec) {
     for (int j = 0; j < spec.cameras; ++j) in[j] = {true, f.detections[j]};
     const output::FrameOutput& out = pipeline->ProcessDetections(in, k, 0);
     // Labels against the truth.
-    std::map<int, int64_t> id_of_truth;  // this frame: duplicates
+    std::vector<int64_t> id_of_truth(s.n(), kNoTarget);  // this frame: duplicates
     std::vector<int> cams_seen(s.n(), 0);
     for (int j = 0; j < spec.cameras; ++j) {
       const std::span<const int64_t> labels = pipeline->labels(j);
@@ -285,8 +285,8 @@ Figures RunSequence(const Spec& spec) {
           if (truth >= 0 && labelled_at[truth] < 0) labelled_at[truth] = k;
         }
         if (truth >= 0) {
-          auto [it, first] = id_of_truth.emplace(truth, id);
-          if (!first && it->second != id) ++fig.duplicates;
+          if (id_of_truth[truth] != kNoTarget && id_of_truth[truth] != id) ++fig.duplicates;
+          id_of_truth[truth] = id;
         }
       }
     }
