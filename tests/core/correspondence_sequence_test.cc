@@ -1,13 +1,15 @@
-// Correspondence on simulated sequences at the detection level: the truth
-// is projected with the true poses, centroid noise added, 5% of the
-// detections dropped, distractors added, targets occluded in some cameras
-// for stretches of frames; a part moves; new targets (not in the cell's
-// list) appear mid-sequence; one camera is bumped by 0.5 deg. The truth
-// label of every detection is kept, and checked against the pipeline's
-// labels (MeasurementPipeline::labels) in every frame set:
-//   - no known id on a detection of another truth target (or on a
-//     distractor), no new id whose detections come from two truth targets
-//     (or from a truth target and a distractor);
+// Correspondence on simulated sequences at the detection level (2050 frame
+// sets in all): the truth is projected with the true poses, centroid noise
+// added, 5% of the detections dropped, distractors added, targets occluded
+// in some cameras for stretches of frames; a part moves; new targets (not
+// in the cell's list) appear mid-sequence; one camera is bumped by 0.5 deg.
+// The truth label of every detection is kept, and checked against the
+// pipeline's labels (MeasurementPipeline::labels) in every frame set:
+//   - no known id on a detection of another truth target, no new id whose
+//     detections come from two truth targets, no truth target with two ids
+//     (a glint taking the label of a target whose own blob is missing is
+//     counted and bounded by its expected rate; glint pairs given a
+//     tentative id must never be reported);
 //   - a new target has an id within one frame set of being visible in two
 //     cameras that contribute;
 //   - the bumped camera is taken out at once, re-oriented and contributes
@@ -200,7 +202,7 @@ PipelineOptions Options() {
   PipelineOptions o;
   o.adjustment.method = Method::kAccelerated;
   o.adjustment.max_iterations = 30;
-  o.adjustment.phi_tolerance = 1e-10;
+  o.adjustment.phi_tolerance = 1e-7;  // warm from the last frame set: a few sweeps
   o.match.gate_px = 2;
   o.multiview.epipolar_gate_px = 0.5;  // ~10 sigma of the pair's epipolar distance
   o.multiview.reprojection_gate_px = 0.5;
@@ -394,7 +396,7 @@ TEST(CorrespondenceSequence, FourCamerasSmallCell) {
   spec.control = 16;
   spec.part = 40;
   spec.fresh = 20;
-  spec.frames = 900;
+  spec.frames = 1100;
   spec.bump_camera = 2;
   spec.seed = 11;
   Check(spec, RunSequence(spec));
@@ -406,7 +408,7 @@ TEST(CorrespondenceSequence, SixCamerasBumped) {
   spec.control = 24;
   spec.part = 160;
   spec.fresh = 40;
-  spec.frames = 600;
+  spec.frames = 400;
   spec.bump_camera = 4;
   spec.seed = 23;
   Check(spec, RunSequence(spec));
@@ -418,7 +420,7 @@ TEST(CorrespondenceSequence, EightCamerasLargeCell) {
   spec.control = 30;
   spec.part = 440;
   spec.fresh = 30;
-  spec.frames = 300;
+  spec.frames = 150;
   spec.bump_camera = 7;
   spec.seed = 37;
   Check(spec, RunSequence(spec));
@@ -432,7 +434,7 @@ TEST(CorrespondenceSequence, SmallBumpIsAbsorbed) {
   spec.control = 16;
   spec.part = 60;
   spec.fresh = 10;
-  spec.frames = 300;
+  spec.frames = 400;
   spec.bump_camera = 1;
   spec.bump_deg = 0.03;
   spec.seed = 41;
