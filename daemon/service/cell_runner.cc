@@ -218,6 +218,9 @@ Result<PipelineOptions> PipelineOptionsFromCell(const config::CellConfig& cell) 
       static_cast<int>(std::ceil(kPi / 4 * d.max_diameter_px * d.max_diameter_px));
   o.detector.min_fill = d.min_circularity;
   o.detector.max_detections = d.max_targets_per_camera;
+  // New targets (multi-view matching) are off in the daemon until the cell
+  // file has a key for them: its outputs list the cell's targets only.
+  o.max_new_targets = 0;
   if (Status s = o.Validate(); !s.ok()) return Error{s.message()};
   return o;
 }
@@ -280,7 +283,8 @@ Result<std::unique_ptr<CellRunner>> CellRunner::Create(const config::CellConfig&
   r->models_ = cameras;
   r->cell_ = cell;
   const std::vector<CellTarget> targets = TargetsFromCell(cell);
-  r->targets_ = targets.size();
+  // The cell's targets and the pipeline's new-target slots.
+  r->targets_ = targets.size() + static_cast<size_t>(pipeline_options->max_new_targets);
   Result<std::unique_ptr<MeasurementPipeline>> pipeline =
       MeasurementPipeline::Create(cameras, targets, *pipeline_options);
   if (!pipeline.ok()) return Error{cell.source + ": " + pipeline.error().message};
