@@ -105,6 +105,13 @@ sync:
   incomplete: partial                # drop | partial
   min_cameras: 3                     # 2..number of cameras
 
+# How targets are found again in each frame set (a restart applies changes).
+correspondence:
+  gate_px: 3                         # > 0: a detection this close to a predicted target is a candidate
+  new_targets: 64                    # 0..4096 targets not listed here, found by multi-view
+                                     # matching and given new ids (0: off, the default)
+  new_target_timeout: 10             # frame sets unseen before a new target's id is retired
+
 outputs:
   dds:
     enabled: true

@@ -92,6 +92,8 @@ class CellParser {
   void ParseMotion(const YAML::Node& node, const std::string& path, PartMotion* motion);
   void ParseSolver(const YAML::Node& node, const std::string& path, SolverConfig* s);
   void ParseSync(const YAML::Node& node, const std::string& path, SyncConfig* s);
+  void ParseCorrespondence(const YAML::Node& node, const std::string& path,
+                           CorrespondenceConfig* c);
   void ParseOutputs(const YAML::Node& node, const std::string& path, OutputsConfig* o);
   void ParseLogging(const YAML::Node& node, const std::string& path, LoggingConfig* l);
   void CheckConsistency(const YAML::Node& root, const CellConfig& cell);
@@ -146,7 +148,7 @@ Result<CellConfig> CellParser::Parse(const std::string& text) {
   }
   if (!c_.Mapping(root, "",
                   {"system_id", "cameras", "detection", "control", "targets", "scene", "solver",
-                   "sync", "outputs", "logging"})) {
+                   "sync", "correspondence", "outputs", "logging"})) {
     return Error{c_.Message()};
   }
   Set(c_.String(c_.Get(root, "", "system_id", true), "system_id"), &cell.system_id);
@@ -205,6 +207,9 @@ Result<CellConfig> CellParser::Parse(const std::string& text) {
   }
   if (const YAML::Node n = c_.Get(root, "", "sync"); n.IsDefined()) {
     ParseSync(n, "sync", &cell.sync);
+  }
+  if (const YAML::Node n = c_.Get(root, "", "correspondence"); n.IsDefined()) {
+    ParseCorrespondence(n, "correspondence", &cell.correspondence);
   }
   if (const YAML::Node n = c_.Get(root, "", "outputs"); n.IsDefined()) {
     ParseOutputs(n, "outputs", &cell.outputs);
@@ -745,6 +750,16 @@ void CellParser::ParseSync(const YAML::Node& node, const std::string& path, Sync
       &s->max_wait_ms);
   Set(c_.Word(get("incomplete"), KeyPath(path, "incomplete"), {"drop", "partial"}), &s->incomplete);
   Set(c_.Integer(get("min_cameras"), KeyPath(path, "min_cameras"), 2, 1000), &s->min_cameras);
+}
+
+void CellParser::ParseCorrespondence(const YAML::Node& node, const std::string& path,
+                                     CorrespondenceConfig* c) {
+  if (!c_.Mapping(node, path, {"gate_px", "new_targets", "new_target_timeout"})) return;
+  auto get = [&](std::string_view key) { return c_.Get(node, path, key); };
+  Set(c_.Number(get("gate_px"), KeyPath(path, "gate_px"), NumberRule::Positive()), &c->gate_px);
+  Set(c_.Integer(get("new_targets"), KeyPath(path, "new_targets"), 0, 4096), &c->new_targets);
+  Set(c_.Integer(get("new_target_timeout"), KeyPath(path, "new_target_timeout"), 1, 100000),
+      &c->new_target_timeout);
 }
 
 void CellParser::ParseOutputs(const YAML::Node& node, const std::string& path, OutputsConfig* o) {

@@ -152,6 +152,18 @@ struct SyncConfig {
   int min_cameras = 2;
 };
 
+// Correspondence: how the cell's targets are found again in each frame
+// set, and whether targets not in the cell file are measured too.
+struct CorrespondenceConfig {
+  double gate_px = 3;  // > 0: largest distance of a detection from a predicted target
+  // Slots for targets that are not in the cell file, found by multi-view
+  // matching and given new ids (above every cell id); 0: off.
+  int new_targets = 0;          // 0..4096
+  int new_target_timeout = 10;  // frame sets unseen before a new target's id is retired
+
+  bool operator==(const CorrespondenceConfig&) const = default;
+};
+
 struct DdsConfig {
   bool enabled = true;
   int domain = 0;                        // 0..232
@@ -188,6 +200,7 @@ struct CellConfig {
   SceneConfig scene;
   SolverConfig solver;
   SyncConfig sync;
+  CorrespondenceConfig correspondence;
   OutputsConfig outputs;
   LoggingConfig logging;
 };

@@ -296,7 +296,12 @@ int Run(const Args& args) {
         applied = Status(reloaded.error());
       } else {
         // Checked first: a change that needs a restart rejects the whole file.
-        if (runner) {
+        if (!(reloaded->correspondence == cell.correspondence)) {
+          applied = Error{args.config_path +
+                          ": correspondence changed: the new-target slots are reserved at "
+                          "start, restart the service to apply it"};
+        }
+        if (runner && applied.ok()) {
           Result<std::vector<int>> c = runner->ChangedCameras(*reloaded);
           if (c.ok()) {
             changed = std::move(c.value());

@@ -218,9 +218,11 @@ Result<PipelineOptions> PipelineOptionsFromCell(const config::CellConfig& cell) 
       static_cast<int>(std::ceil(kPi / 4 * d.max_diameter_px * d.max_diameter_px));
   o.detector.min_fill = d.min_circularity;
   o.detector.max_detections = d.max_targets_per_camera;
-  // New targets (multi-view matching) are off in the daemon until the cell
-  // file has a key for them: its outputs list the cell's targets only.
-  o.max_new_targets = 0;
+  // correspondence: the gate, and targets not in the cell file (off by
+  // default: the outputs then list the cell's targets only).
+  o.match.gate_px = cell.correspondence.gate_px;
+  o.max_new_targets = cell.correspondence.new_targets;
+  o.new_target_timeout = cell.correspondence.new_target_timeout;
   if (Status s = o.Validate(); !s.ok()) return Error{s.message()};
   return o;
 }

@@ -119,6 +119,8 @@ TEST_F(CellConfigTest, ExampleCellReadsEveryForm) {
   EXPECT_DOUBLE_EQ(cell->scene.full_well_e, 4000);
   EXPECT_EQ(cell->solver.max_iterations, 30);
   EXPECT_EQ(cell->sync.min_cameras, 3);
+  EXPECT_EQ(cell->correspondence.new_targets, 64);
+  EXPECT_EQ(cell->correspondence.new_target_timeout, 10);
   EXPECT_EQ(cell->outputs.dds.topic_prefix, "cella_");
   EXPECT_DOUBLE_EQ(cell->outputs.dds.deadline_ms, 100);
   EXPECT_EQ(cell->outputs.results_file, "/tmp/cell-a-results.jsonl");
@@ -134,6 +136,8 @@ TEST_F(CellConfigTest, DefaultsOfOptionalSections) {
   EXPECT_TRUE(cell->outputs.dds.profile.empty());
   EXPECT_EQ(cell->control[1].sigma, Eigen::Vector3d(0.01, 0.01, 0.01));
   EXPECT_EQ(cell->control[0].sigma, Eigen::Vector3d::Zero());
+  EXPECT_EQ(cell->correspondence.new_targets, 0);  // off unless asked for
+  EXPECT_DOUBLE_EQ(cell->correspondence.gate_px, 3);
 }
 
 TEST_F(CellConfigTest, WrongTypeNamesPlaceAndValue) {
@@ -154,7 +158,7 @@ TEST_F(CellConfigTest, WrongTypeNamesPlaceAndValue) {
 TEST_F(CellConfigTest, UnknownAndDuplicateKeys) {
   EXPECT_EQ(Errors(Cell() + "solvr: {}\n"),
             "cell.yaml:24:1: solvr: unknown key (allowed here: system_id, cameras, detection, "
-            "control, targets, scene, solver, sync, outputs, logging)");
+            "control, targets, scene, solver, sync, correspondence, outputs, logging)");
   EXPECT_EQ(Errors(Cell() + "solver: {method: separate, method: bundle}\n"),
             "cell.yaml:24:28: solver.method: duplicate key");
 }
@@ -174,6 +178,16 @@ TEST_F(CellConfigTest, OutOfRangeAndWords) {
   EXPECT_EQ(Errors(Cell() + "detection: {min_diameter_px: 10, max_diameter_px: 5}\n"),
             "cell.yaml:24:51: detection.max_diameter_px: must be larger than min_diameter_px "
             "(10.000000)");
+  EXPECT_EQ(Errors(Cell() + "correspondence: {new: 1}\n"),
+            "cell.yaml:24:18: correspondence.new: unknown key (allowed here: gate_px, "
+            "new_targets, new_target_timeout)");
+  EXPECT_EQ(Errors(Cell() + "correspondence: {gate_px: -1, new_targets: 5000, "
+                            "new_target_timeout: 0}\n"),
+            "cell.yaml:24:27: correspondence.gate_px: expected a positive number, got '-1'\n"
+            "cell.yaml:24:44: correspondence.new_targets: expected an integer in [0, 4096], got "
+            "'5000'\n"
+            "cell.yaml:24:70: correspondence.new_target_timeout: expected an integer in [1, "
+            "100000], got '0'");
   EXPECT_EQ(Errors(Cell() + "outputs: {dds: {topic_prefix: 9lives}}\n"),
             "cell.yaml:24:31: outputs.dds.topic_prefix: expected a letter followed by letters, "
             "digits, '_' or '/', got '9lives'");

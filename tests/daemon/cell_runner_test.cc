@@ -11,6 +11,7 @@
 
 #include <chrono>
 #include <filesystem>
+#include <map>
 #include <mutex>
 #include <thread>
 #include <vector>
@@ -99,6 +100,55 @@ TEST(CellRunner, ReplaysEveryFrameSetOnceInOrderAgreeingWithTheTruth) {
           << "frame " << k << " camera " << p.camera;
     }
   }
+  fs::remove_all(dir);
+}
+
+// correspondence.new_targets: the part's 12 targets are not in this cell
+// file (control only); the daemon's pipeline finds them by multi-view
+// matching, gives each a new id above the cell's and keeps it, and
+// measures them against the truth.
+TEST(CellRunner, TargetsNotInTheCellFileGetNewIdsAndAreMeasured) {
+  const testing::Cell cell = testing::MakeCell();
+  const fs::path dir = TempDir("new_targets");
+  const testing::CellRecording rec = testing::WriteCellRecording(cell, 12, (dir / "rec").string());
+  auto config = config::ParseCellConfig(
+      testing::CellYaml(cell, rec.directory, "max", 0.01, nullptr,
+                        std::string(kExtra) + "correspondence: {new_targets: 32}\n"),
+      "cell.yaml", dir.string());
+  ASSERT_TRUE(config.ok()) << config.error().message;
+  const std::vector<output::FrameOutput> frames = Replay(*config);
+  ASSERT_EQ(frames.size(), 12u);
+  int64_t max_cell_id = 0;
+  for (const config::ControlTarget& c : config->control) max_cell_id = std::max(max_cell_id, c.id);
+  std::map<int64_t, size_t> truth_of_id;  // new id -> part target (truth index)
+  for (size_t k = 0; k < frames.size(); ++k) {
+    const output::FrameOutput& f = frames[k];
+    ASSERT_GE(f.targets.size(), 6u);
+    int measured_new = 0;
+    for (size_t t = 6; t < f.targets.size(); ++t) {
+      const output::TargetOutput& target = f.targets[t];
+      EXPECT_GT(target.id, max_cell_id);
+      if (!(target.flags & output::kTargetMeasured)) continue;
+      ++measured_new;
+      // The nearest true target, which must be one of the part's.
+      size_t nearest = 0;
+      for (size_t i = 1; i < rec.truth[k].size(); ++i) {
+        if ((rec.truth[k][i] - target.xyz).norm() < (rec.truth[k][nearest] - target.xyz).norm())
+          nearest = i;
+      }
+      EXPECT_FALSE(cell.targets[nearest].control) << "frame " << k << " id " << target.id;
+      EXPECT_LT((rec.truth[k][nearest] - target.xyz).norm(), 0.05)
+          << "frame " << k << " id " << target.id;
+      // An id stays with its target.
+      auto [it, inserted] = truth_of_id.emplace(target.id, nearest);
+      EXPECT_EQ(it->second, nearest) << "id " << target.id << " moved to another target";
+    }
+    // Found in the first frame set, reported once confirmed in the next.
+    if (k >= 1) {
+      EXPECT_EQ(measured_new, 12) << "frame " << k;
+    }
+  }
+  EXPECT_EQ(truth_of_id.size(), 12u);  // one id per part target, kept
   fs::remove_all(dir);
 }
 
