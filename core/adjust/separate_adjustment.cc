@@ -224,8 +224,9 @@ Status SeparateAdjuster::Prepare(const Network& network) {
   intrinsics_.resize(n_cameras_);
   params_.resize(n_cameras_);
 
-  // Anderson state layout: points (3 each), cameras (6 + own), groups.
-  int offset = 3 * n_points_;
+  // Anderson state layout: the points in packed order (PackedNetwork::
+  // PointState), cameras (6 + own), groups.
+  int offset = packed_.PointStateSize();
   for (CameraBlock& b : camera_blocks_) {
     b.state_offset = offset;
     offset += 6 + b.n_own;
@@ -242,7 +243,6 @@ Status SeparateAdjuster::Prepare(const Network& network) {
   metric_.setOnes(state_size_);
   f_hist_.setZero(state_size_, depth + 1);
   g_hist_.setZero(state_size_, depth + 1);
-  df_.setZero(state_size_, depth);
   reference_rotation_.assign(n_cameras_, Eigen::Matrix3d::Identity());
 
   solution_.points.assign(n_points_, PointSolution{});
@@ -522,9 +522,7 @@ void SeparateAdjuster::CameraNormals(const Network& network, int j, bool pose,
 bool SeparateAdjuster::SimilarityCorrection(const Network& network, SweepFigures* figures) {
   if (free_network_) return false;
   // Centre of the similarity: the centroid of the points, for conditioning.
-  Eigen::Vector3d centre = Eigen::Vector3d::Zero();
-  for (int i = 0; i < n_points_; ++i) centre += packed_.PointXyz(i);
-  centre /= std::max(n_points_, 1);
+  const Eigen::Vector3d centre = packed_.PointSum() / std::max(n_points_, 1);
 
   // d S(X) / d (dT, dw, dlambda) = [I, -[X - c]_x, X - c]; `moving` keeps
   // the rows of the coordinates S moves, `fixed_part` the others.
@@ -588,17 +586,9 @@ bool SeparateAdjuster::SimilarityCorrection(const Network& network, SweepFigures
   sim.scale = 1.0 + s[6];
   sim.rotation = RotationFromCorrection(s.segment<3>(3));
   sim.translation = centre + s.head<3>() - sim.scale * (sim.rotation * centre);
-  for (int i = 0; i < n_points_; ++i) {
-    const unsigned mask = similarity_mask_[i];
-    if (mask == 0) continue;
-    const Eigen::Vector3d xyz = packed_.PointXyz(i);
-    const Eigen::Vector3d moved = sim * xyz;
-    for (int a = 0; a < 3; ++a) {
-      if (!(mask & (1u << a))) continue;
-      figures->max_correction = std::max(figures->max_correction, std::abs(moved[a] - xyz[a]));
-      packed_.SetPointCoordinate(i, a, moved[a]);
-    }
-  }
+  figures->max_correction =
+      std::max(figures->max_correction,
+               packed_.TransformSimilarityPoints(sim.scale * sim.rotation, sim.translation));
   for (int j = 0; j < n_cameras_; ++j) {
     if (!camera_blocks_[j].pose_adjusted) continue;
     pose_[j] = TransformCamFromWorld(pose_[j], sim);
@@ -610,7 +600,8 @@ bool SeparateAdjuster::SimilarityCorrection(const Network& network, SweepFigures
 // --- Anderson acceleration ---------------------------------------------------
 
 void SeparateAdjuster::PackState(Eigen::VectorXd* x) const {
-  for (int i = 0; i < n_points_; ++i) x->segment<3>(3 * i) = packed_.PointXyz(i);
+  const int n = packed_.PointStateSize();
+  std::copy_n(packed_.PointState(), n, x->data());
   for (int j = 0; j < n_cameras_; ++j) {
     const CameraBlock& b = camera_blocks_[j];
     x->segment<3>(b.state_offset) =
@@ -625,12 +616,7 @@ void SeparateAdjuster::PackState(Eigen::VectorXd* x) const {
 }
 
 void SeparateAdjuster::UnpackState(const Eigen::VectorXd& x) {
-  for (int i = 0; i < n_points_; ++i) {
-    const unsigned mask = point_adjusted_mask_[i];
-    for (int a = 0; a < 3; ++a) {
-      if (mask & (1u << a)) packed_.SetPointCoordinate(i, a, x[3 * i + a]);
-    }
-  }
+  packed_.SetPointState(x.data());
   for (int j = 0; j < n_cameras_; ++j) {
     const CameraBlock& b = camera_blocks_[j];
     if (b.pose_adjusted) {
@@ -659,10 +645,7 @@ bool SeparateAdjuster::AndersonExtrapolate(const Eigen::VectorXd& x, const Eigen
                                            Eigen::VectorXd* next) {
   // The points' part of the metric comes from the intersection of this
   // sweep (the pass that staged it).
-  for (int i = 0; i < n_points_; ++i) {
-    if (point_adjusted_mask_[i] == 0) continue;
-    for (int a = 0; a < 3; ++a) metric_[3 * i + a] = packed_.PointMetric(i, a);
-  }
+  std::copy_n(packed_.PointMetrics(), packed_.PointStateSize(), metric_.data());
   const int depth = options_.anderson_depth;
   const int slots = depth + 1;
   // Store f = g - x and g in the ring buffer.
@@ -674,29 +657,29 @@ bool SeparateAdjuster::AndersonExtrapolate(const Eigen::VectorXd& x, const Eigen
   const int m = history_ - 1;
   if (m < 1) return false;
 
-  // Differences of consecutive entries, newest first, scaled by the metric.
+  // The least-squares system of the differences of consecutive entries,
+  // newest first, scaled by the metric, in one pass (sweep_kernel.h).
   Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, 0, 16, 16> gram(m, m);
   Eigen::Matrix<double, Eigen::Dynamic, 1, 0, 16, 1> rhs(m);
   const auto col = [&](int age) { return (newest - age + slots) % slots; };
-  for (int q = 0; q < m; ++q) {
-    df_.col(q) = metric_.cwiseProduct(f_hist_.col(col(q)) - f_hist_.col(col(q + 1)));
+  std::array<const double*, 17> f, gs;
+  for (int q = 0; q <= m; ++q) {
+    f[q] = f_hist_.col(col(q)).data();
+    gs[q] = g_hist_.col(col(q)).data();
   }
-  // Dot products one by one: Eigen's matrix products would allocate
-  // temporaries here (next is the scratch vector until it is set below).
-  next->noalias() = metric_.cwiseProduct(f_hist_.col(newest));
-  for (int p = 0; p < m; ++p) {
-    for (int q = p; q < m; ++q) gram(p, q) = gram(q, p) = df_.col(p).dot(df_.col(q));
-    rhs[p] = df_.col(p).dot(*next);
-  }
+  sweep::AndersonSystem(f.data(), m, metric_.data(), state_size_, gram.data(), gram.outerStride(),
+                        rhs.data());
   const double reg = 1e-12 * std::max(gram.trace(), std::numeric_limits<double>::min());
   gram.diagonal().array() += reg;
   Eigen::LDLT<decltype(gram)> ldlt(gram);
   const auto gamma = ldlt.solve(rhs).eval();
   if (!gamma.allFinite()) return false;
-  *next = g;
-  for (int q = 0; q < m; ++q) {
-    next->noalias() -= gamma[q] * (g_hist_.col(col(q)) - g_hist_.col(col(q + 1)));
-  }
+  // next = g - sum_q gamma_q (g_q - g_{q+1}) = sum_k c_k g_k.
+  std::array<double, 17> c;
+  c[0] = 1.0 - gamma[0];
+  for (int k = 1; k < m; ++k) c[k] = gamma[k - 1] - gamma[k];
+  c[m] = gamma[m - 1];
+  sweep::CombineColumns(gs.data(), c.data(), m, state_size_, next->data());
   return next->allFinite();
 }
 
@@ -745,11 +728,12 @@ void SeparateAdjuster::RunIterations(const Network& network) {
           phi_new = Pass(last).phi;  // the one extra pass (see the header)
           ResetAnderson();
         } else {
-          double moved = 0;
-          for (int i = 0; i < n_points_; ++i) {
-            moved = std::max(
-                moved, (next_.segment<3>(3 * i) - x_.segment<3>(3 * i)).cwiseAbs().maxCoeff());
-          }
+          // The points as set (only their unknown coordinates moved).
+          const int n = packed_.PointStateSize();
+          const double moved =
+              (Eigen::Map<const Eigen::VectorXd>(packed_.PointState(), n) - x_.head(n))
+                  .cwiseAbs()
+                  .maxCoeff();
           figures.max_correction = std::max(figures.max_correction, moved);
         }
       } else {

@@ -257,7 +257,6 @@ class SeparateAdjuster {
   int history_head_ = 0;
   Eigen::VectorXd x_, g_, next_, metric_;
   Eigen::MatrixXd f_hist_, g_hist_;  // state_size x (depth + 1), ring buffer
-  Eigen::MatrixXd df_;               // state_size x depth
   std::vector<Eigen::Matrix3d> reference_rotation_;
 };
 

@@ -546,6 +546,83 @@ template bool SolveBlockFast<3>(const Mat<3>&, const Vec<3>&, double, Vec<3>*);
 template bool InverseBlockFast<6>(const Mat<6>&, Mat<6>*);
 template bool InverseBlockFast<3>(const Mat<3>&, Mat<3>*);
 
+// --- Anderson ---------------------------------------------------------------------
+
+namespace {
+
+// AndersonSystem for a compile-time m (accumulators in registers, one pass).
+template <int kM>
+void AndersonSystemFixed(const double* const* f, const double* mu, int n, double* gram, int ld,
+                         double* rhs) {
+  constexpr int kPairs = kM * (kM + 1) / 2;
+  V acc[kPairs + kM];
+  for (V& a : acc) a = Zero();
+  const int vector_end = n - n % W;
+  const auto step = [&](auto load, int i) {
+    const V w = load(mu + i);
+    V fk = load(f[0] + i);
+    const V e = w * fk;
+    V d[kM];
+    for (int q = 0; q < kM; ++q) {
+      const V next = load(f[q + 1] + i);
+      d[q] = w * (fk - next);
+      fk = next;
+    }
+    int k = 0;
+    for (int p = 0; p < kM; ++p) {
+      for (int q = p; q < kM; ++q, ++k) acc[k] = Fma(d[p], d[q], acc[k]);
+      acc[kPairs + p] = Fma(d[p], e, acc[kPairs + p]);
+    }
+  };
+  for (int i = 0; i < vector_end; i += W) step([](const double* p) { return Load(p); }, i);
+  double sums[kPairs + kM];
+  for (int k = 0; k < kPairs + kM; ++k) sums[k] = Sum(acc[k]);
+  for (int i = vector_end; i < n; ++i) {  // the tail, scalar
+    const double w = mu[i];
+    double d[kM + 1];
+    for (int q = 0; q <= kM; ++q) d[q] = f[q][i];
+    const double e = w * d[0];
+    for (int q = 0; q < kM; ++q) d[q] = w * (d[q] - d[q + 1]);
+    int k = 0;
+    for (int p = 0; p < kM; ++p) {
+      for (int q = p; q < kM; ++q, ++k) sums[k] += d[p] * d[q];
+      sums[kPairs + p] += d[p] * e;
+    }
+  }
+  int k = 0;
+  for (int p = 0; p < kM; ++p) {
+    for (int q = p; q < kM; ++q, ++k) gram[p + q * ld] = gram[q + p * ld] = sums[k];
+    rhs[p] = sums[kPairs + p];
+  }
+}
+
+template <int... kM>
+void AndersonSystemDispatch(std::integer_sequence<int, kM...>, const double* const* f, int m,
+                            const double* mu, int n, double* gram, int ld, double* rhs) {
+  ((m == kM + 1 ? AndersonSystemFixed<kM + 1>(f, mu, n, gram, ld, rhs) : void()), ...);
+}
+
+}  // namespace
+
+void AndersonSystem(const double* const* f, int m, const double* mu, int n, double* gram, int ld,
+                    double* rhs) {
+  AndersonSystemDispatch(std::make_integer_sequence<int, 16>{}, f, m, mu, n, gram, ld, rhs);
+}
+
+void CombineColumns(const double* const* g, const double* c, int m, int n, double* out) {
+  int i = 0;
+  for (; i + W <= n; i += W) {
+    V s = Set(c[0]) * Load(g[0] + i);
+    for (int k = 1; k <= m; ++k) s = Fma(Set(c[k]), Load(g[k] + i), s);
+    Store(out + i, s);
+  }
+  for (; i < n; ++i) {
+    double s = c[0] * g[0][i];
+    for (int k = 1; k <= m; ++k) s += c[k] * g[k][i];
+    out[i] = s;
+  }
+}
+
 // --- Camera parameters ------------------------------------------------------------
 
 CameraKind ChooseKind(const Intrinsics& k, bool intrinsics_adjusted) {
@@ -1078,6 +1155,48 @@ void PackedNetwork::SetSimilarityMask(std::span<const unsigned char> similarity_
     if (mask != 0) similarity_any_moving_[g] |= bit;
     if (mask != 7u) similarity_any_held_[g] |= bit;
   }
+}
+
+void PackedNetwork::SetPointState(const double* x) {
+  double* xyz = xyz_[current_].data();
+  for (int g = 0; g < n_groups_; ++g) {
+    const Group& group = groups_[g];
+    if (group.update == 0) continue;
+    for (int a = 0; a < 3; ++a) {
+      const int e = (3 * g + a) * W;
+      Store(xyz + e, Select(FromBits(group.free[a]), Load(x + e), Load(xyz + e)));
+    }
+  }
+}
+
+Eigen::Vector3d PackedNetwork::PointSum() const {
+  const double* xyz = xyz_[current_].data();
+  V sx = Zero(), sy = Zero(), sz = Zero();
+  for (int g = 0; g < n_groups_; ++g) {  // lanes without a point hold 0
+    sx = sx + Load(xyz + 3 * g * W);
+    sy = sy + Load(xyz + (3 * g + 1) * W);
+    sz = sz + Load(xyz + (3 * g + 2) * W);
+  }
+  return {Sum(sx), Sum(sy), Sum(sz)};
+}
+
+double PackedNetwork::TransformSimilarityPoints(const Eigen::Matrix3d& a,
+                                                const Eigen::Vector3d& t) {
+  double* xyz = xyz_[current_].data();
+  V change = Zero();
+  for (int g = 0; g < n_groups_; ++g) {
+    if (similarity_any_moving_[g] == 0) continue;
+    double* b = xyz + 3 * g * W;
+    const V x = Load(b), y = Load(b + W), z = Load(b + 2 * W);
+    for (int r = 0; r < 3; ++r) {
+      const M moves = FromBits(similarity_moves_[3 * g + r]);
+      const V old = Load(b + r * W);
+      const V moved = Fma(Set(a(r, 0)), x, Fma(Set(a(r, 1)), y, Fma(Set(a(r, 2)), z, Set(t[r]))));
+      change = Max(change, Select(moves, Abs(moved - old), Zero()));
+      Store(b + r * W, Select(moves, moved, old));
+    }
+  }
+  return MaxLane(change);
 }
 
 void PackedNetwork::SimilaritySystem(std::span<const CameraParams> cameras,

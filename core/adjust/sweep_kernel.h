@@ -156,6 +156,15 @@ bool SolveBlockFast(const Eigen::Matrix<double, N, N>& n, const Eigen::Matrix<do
 template <int N>
 bool InverseBlockFast(const Eigen::Matrix<double, N, N>& n, Eigen::Matrix<double, N, N>* inverse);
 
+// Anderson acceleration's small least-squares system in one pass over its
+// state (n doubles): with d_q = mu .* (f[q] - f[q + 1]) for q < m and
+// e = mu .* f[0], gram(p, q) = d_p . d_q (m x m, column-major, leading
+// dimension ld, both triangles) and rhs(p) = d_p . e; 1 <= m <= 16.
+void AndersonSystem(const double* const* f, int m, const double* mu, int n, double* gram, int ld,
+                    double* rhs);
+// out = sum_{k <= m} c[k] * g[k] (n doubles each).
+void CombineColumns(const double* const* g, const double* c, int m, int n, double* out);
+
 enum class CameraKind : uint8_t { kPinhole, kOpenCv, kOpenCvAdjusted, kPhotogrammetric };
 
 // kPinhole when nothing of the model has to be evaluated with the pose (see
@@ -243,6 +252,23 @@ class PackedNetwork {
   void SimilaritySystem(std::span<const CameraParams> cameras,
                         std::span<const unsigned char> camera_moves, const Eigen::Vector3d& centre,
                         Eigen::Matrix<double, 7, 7>* n, Eigen::Matrix<double, 7, 1>* b);
+
+  // All points at once, in packed order (for drivers that treat the points
+  // as one vector: Anderson, the similarity correction; no per-point
+  // indirection). The current coordinates, PointStateSize() doubles: per
+  // group kLanes x, then y, then z; lanes without a point hold 0.
+  int PointStateSize() const { return n_groups_ * 3 * kLanes; }
+  const double* PointState() const { return xyz_[current_].data(); }
+  // The last pass's sqrt(max(U_aa, 0)) in the same order (1 where no pass
+  // wrote it).
+  const double* PointMetrics() const { return metric_.data(); }
+  // Sets the unknown coordinates from x (same order); the others are left.
+  void SetPointState(const double* x);
+  // The sum of the current points' coordinates.
+  Eigen::Vector3d PointSum() const;
+  // X -> a X + t for the coordinates that move with the similarity
+  // (SetSimilarityMask); returns the largest |change|.
+  double TransformSimilarityPoints(const Eigen::Matrix3d& a, const Eigen::Vector3d& t);
 
   // Current point values, by point index.
   Eigen::Vector3d PointXyz(int point) const {
