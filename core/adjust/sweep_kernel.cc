@@ -375,17 +375,10 @@ SEPADJ_INLINE V InRegister(V v) {
   return v;
 }
 
-// The scaled Jacobian rows of a slot's resection and their residuals.
-struct ResectionRows {
-  V ju[6], jv[6], ru, rv;
-};
-
-// Adds the rank-2 updates of kN slots' rows (of the same camera) to the 6x6
-// accumulators in memory: one load and one store per entry for all kN
-// (the stores bound the loop). Entry kSkipU of ju and kSkipV of jv are zero
-// (-1: none).
-template <int kSkipU, int kSkipV, int kN>
-SEPADJ_INLINE void AddRows(const ResectionRows (&rows)[kN], double* acc) {
+// Adds the rank-2 update of the scaled rows ju, jv to the 6x6 accumulators
+// in memory; entry kSkipU of ju and kSkipV of jv are zero (-1: none).
+template <int kSkipU, int kSkipV>
+SEPADJ_INLINE void AddRows(const V (&ju)[6], const V (&jv)[6], V ru, V rv, double* acc) {
   int e = 0;
 #pragma GCC unroll 6
   for (int p = 0; p < 6; ++p) {
@@ -394,10 +387,8 @@ SEPADJ_INLINE void AddRows(const ResectionRows (&rows)[kN], double* acc) {
       const bool u = p != kSkipU && q != kSkipU, v = p != kSkipV && q != kSkipV;
       if (!u && !v) continue;
       V a = InRegister(Load(acc + e * W));
-      for (int n = 0; n < kN; ++n) {
-        if (v) a = Fma(rows[n].jv[p], rows[n].jv[q], a);
-        if (u) a = Fma(rows[n].ju[p], rows[n].ju[q], a);
-      }
+      if (v) a = Fma(jv[p], jv[q], a);
+      if (u) a = Fma(ju[p], ju[q], a);
       Store(acc + e * W, a);
     }
   }
@@ -406,41 +397,9 @@ SEPADJ_INLINE void AddRows(const ResectionRows (&rows)[kN], double* acc) {
     const bool u = p != kSkipU, v = p != kSkipV;
     if (!u && !v) continue;
     V a = InRegister(Load(acc + (21 + p) * W));
-    for (int n = 0; n < kN; ++n) {
-      if (v) a = Fma(rows[n].jv[p], rows[n].rv, a);
-      if (u) a = Fma(rows[n].ju[p], rows[n].ru, a);
-    }
+    if (v) a = Fma(jv[p], rv, a);
+    if (u) a = Fma(ju[p], ru, a);
     Store(acc + (21 + p) * W, a);
-  }
-}
-
-template <CameraKind K>
-SEPADJ_INLINE void MakeRows(const Projected& p, V xc, V yc, V zc, ResectionRows* rows) {
-  rows->ru = p.ru;
-  rows->rv = p.rv;
-  V* ju = rows->ju;
-  V* jv = rows->jv;
-  if constexpr (kDiagonal<K>) {
-    const V du2 = -(p.a00 * p.x), dv2 = -(p.a11 * p.y), zero = Zero();
-    ju[0] = yc * du2, ju[1] = Fnma(xc, du2, zc * p.a00), ju[2] = -(yc * p.a00), ju[3] = p.a00,
-    ju[4] = zero, ju[5] = du2;
-    jv[0] = Fnma(zc, p.a11, yc * dv2), jv[1] = -(xc * dv2), jv[2] = xc * p.a11, jv[3] = zero,
-    jv[4] = p.a11, jv[5] = dv2;
-  } else {
-    const V du2 = -Fma(p.a00, p.x, p.a01 * p.y), dv2 = -Fma(p.a10, p.x, p.a11 * p.y);
-    ju[0] = Fnma(zc, p.a01, yc * du2), ju[1] = Fnma(xc, du2, zc * p.a00),
-    ju[2] = Fnma(yc, p.a00, xc * p.a01), ju[3] = p.a00, ju[4] = p.a01, ju[5] = du2;
-    jv[0] = Fnma(zc, p.a11, yc * dv2), jv[1] = Fnma(xc, dv2, zc * p.a10),
-    jv[2] = Fnma(yc, p.a10, xc * p.a11), jv[3] = p.a10, jv[4] = p.a11, jv[5] = dv2;
-  }
-}
-
-template <CameraKind K, int kN>
-SEPADJ_INLINE void AddResectionRows(const ResectionRows (&rows)[kN], double* acc) {
-  if constexpr (kDiagonal<K>) {
-    AddRows<4, 3, kN>(rows, acc);
-  } else {
-    AddRows<-1, -1, kN>(rows, acc);
   }
 }
 
@@ -449,9 +408,27 @@ SEPADJ_INLINE void AddResectionRows(const ResectionRows (&rows)[kN], double* acc
 // [X_cam x d_r, d_r] with d_r the row of d r' / d X_cam.
 template <CameraKind K>
 SEPADJ_INLINE void AccumulateResection(const Projected& p, V xc, V yc, V zc, double* acc) {
-  ResectionRows rows[1];
-  MakeRows<K>(p, xc, yc, zc, &rows[0]);
-  AddResectionRows<K, 1>(rows, acc);
+  if constexpr (kDiagonal<K>) {
+    const V du2 = -(p.a00 * p.x), dv2 = -(p.a11 * p.y), zero = Zero();
+    const V ju[6] = {yc * du2, Fnma(xc, du2, zc * p.a00), -(yc * p.a00), p.a00, zero, du2};
+    const V jv[6] = {Fnma(zc, p.a11, yc * dv2), -(xc * dv2), xc * p.a11, zero, p.a11, dv2};
+    AddRows<4, 3>(ju, jv, p.ru, p.rv, acc);
+  } else {
+    const V du2 = -Fma(p.a00, p.x, p.a01 * p.y), dv2 = -Fma(p.a10, p.x, p.a11 * p.y);
+    const V ju[6] = {Fnma(zc, p.a01, yc * du2),
+                     Fnma(xc, du2, zc * p.a00),
+                     Fnma(yc, p.a00, xc * p.a01),
+                     p.a00,
+                     p.a01,
+                     du2};
+    const V jv[6] = {Fnma(zc, p.a11, yc * dv2),
+                     Fnma(xc, dv2, zc * p.a10),
+                     Fnma(yc, p.a10, xc * p.a11),
+                     p.a10,
+                     p.a11,
+                     dv2};
+    AddRows<-1, -1>(ju, jv, p.ru, p.rv, acc);
+  }
 }
 
 template <CameraKind K, bool kSanitize>
@@ -481,21 +458,6 @@ SEPADJ_INLINE void ResectBodyTwo(const CameraParams& c0, const double* slot0, V 
   Project<K>(c1, slot1, xc1, yc1, iz1, Load(slot1 + 2 * W), Load(slot1 + 3 * W), &p1);
   AccumulateResection<K>(p0, xc0, yc0, zc0, acc0);
   AccumulateResection<K>(p1, xc1, yc1, zc1, acc1);
-}
-
-// Two full slots of the same camera (points of two groups): one update of
-// the camera's accumulators for both.
-template <CameraKind K>
-SEPADJ_INLINE void ResectBodySame(const CameraParams& c, const double* slot0, V xc0, V yc0, V zc0,
-                                  const double* slot1, V xc1, V yc1, V zc1, double* acc) {
-  const V iz0 = Set(1.0) / zc0, iz1 = Set(1.0) / zc1;
-  Projected p0, p1;
-  Project<K>(c, slot0, xc0, yc0, iz0, Load(slot0 + 2 * W), Load(slot0 + 3 * W), &p0);
-  Project<K>(c, slot1, xc1, yc1, iz1, Load(slot1 + 2 * W), Load(slot1 + 3 * W), &p1);
-  ResectionRows rows[2];
-  MakeRows<K>(p0, xc0, yc0, zc0, &rows[0]);
-  MakeRows<K>(p1, xc1, yc1, zc1, &rows[1]);
-  AddResectionRows<K, 2>(rows, acc);
 }
 
 template <int N>
@@ -1174,47 +1136,6 @@ __attribute__((noinline)) void ResectTwo(const CameraParams& c0, const double* s
   Resect(c1, slot1, use1, x, y, z, acc1);
 }
 
-// Two slots of the same camera, of two groups (points x0.. and x1..).
-template <CameraKind K>
-SEPADJ_INLINE void ResectSameAs(const CameraParams& c, const double* slot0, LaneBits use0, V x0,
-                                V y0, V z0, const double* slot1, LaneBits use1, V x1, V y1, V z1,
-                                double* acc) {
-  V xc0, yc0, zc0, xc1, yc1, zc1;
-  ToCamera(c, x0, y0, z0, &xc0, &yc0, &zc0);
-  ToCamera(c, x1, y1, z1, &xc1, &yc1, &zc1);
-  const LaneBits m0 = use0 & ToBits(zc0 > Zero()), m1 = use1 & ToBits(zc1 > Zero());
-  if (m0 == kAllLanes && m1 == kAllLanes) {
-    ResectBodySame<K>(c, slot0, xc0, yc0, zc0, slot1, xc1, yc1, zc1, acc);
-    return;
-  }
-  if (m0 == kAllLanes) {
-    ResectBody<K, false>(c, slot0, FromBits(m0), xc0, yc0, zc0, acc);
-  } else if (m0 != 0) {
-    ResectBody<K, true>(c, slot0, FromBits(m0), xc0, yc0, zc0, acc);
-  }
-  if (m1 == kAllLanes) {
-    ResectBody<K, false>(c, slot1, FromBits(m1), xc1, yc1, zc1, acc);
-  } else if (m1 != 0) {
-    ResectBody<K, true>(c, slot1, FromBits(m1), xc1, yc1, zc1, acc);
-  }
-}
-
-__attribute__((noinline)) void ResectSame(const CameraParams& c, const double* slot0, LaneBits use0,
-                                          V x0, V y0, V z0, const double* slot1, LaneBits use1,
-                                          V x1, V y1, V z1, double* acc) {
-  switch (c.kind) {
-    case CameraKind::kOpenCv:
-      return ResectSameAs<CameraKind::kOpenCv>(c, slot0, use0, x0, y0, z0, slot1, use1, x1, y1, z1,
-                                               acc);
-    case CameraKind::kPinhole:
-      return ResectSameAs<CameraKind::kPinhole>(c, slot0, use0, x0, y0, z0, slot1, use1, x1, y1, z1,
-                                                acc);
-    default:  // the kinds with adjusted intrinsics: rare, one at a time
-      Resect(c, slot0, use0, x0, y0, z0, acc);
-      Resect(c, slot1, use1, x1, y1, z1, acc);
-  }
-}
-
 }  // namespace
 
 void PackedNetwork::SetSimilarityMask(std::span<const unsigned char> similarity_mask) {
@@ -1367,62 +1288,14 @@ PassResult PackedNetwork::Pass(std::span<const CameraParams> cameras, const Pass
   // They wait for the next group's intersection: the 3x3 solves are a long
   // chain of dependent divisions and square roots, and the next group's
   // independent work hides it.
-  // The resection terms of two groups together: both slot lists are sorted
-  // by camera, and a merge pairs the slots of the same camera (ResectSame:
-  // one update of the camera's accumulators for both); a camera only one
-  // group sees goes alone.
-  const auto resect_pair = [&](int g0, int g1) {
-    const Group& a = groups_[g0];
-    const Group& b = groups_[g1];
-    const double* p0 = xyz_[nxt].data() + g0 * 3 * W;
-    const double* p1 = xyz_[nxt].data() + g1 * 3 * W;
-    const V x0 = Load(p0), y0 = Load(p0 + W), z0 = Load(p0 + 2 * W);
-    const V x1 = Load(p1), y1 = Load(p1 + W), z1 = Load(p1 + 2 * W);
-    const LaneBits keep0 = ~flags_[nxt][g0], keep1 = ~flags_[nxt][g1];
-    const auto acc = [&](int j) {
-      return accumulators_.data() + static_cast<size_t>(j) * kCameraAccumulators * W;
-    };
-    int i = a.slots_begin, k = b.slots_begin;
-    constexpr int kNone = std::numeric_limits<int>::max();
-    while (i < a.slots_end || k < b.slots_end) {
-      const int ci = i < a.slots_end ? slot_camera_[i] : kNone;
-      const int ck = k < b.slots_end ? slot_camera_[k] : kNone;
-      if (ci == ck) {
-        if (cameras[ci].accumulate) {
-          ResectSame(cameras[ci], slot_data_.data() + i * 4 * W, slot_used_[i] & keep0, x0, y0, z0,
-                     slot_data_.data() + k * 4 * W, slot_used_[k] & keep1, x1, y1, z1, acc(ci));
-        }
-        ++i, ++k;
-      } else if (ci < ck) {
-        if (cameras[ci].accumulate) {
-          Resect(cameras[ci], slot_data_.data() + i * 4 * W, slot_used_[i] & keep0, x0, y0, z0,
-                 acc(ci));
-        }
-        ++i;
-      } else {
-        if (cameras[ck].accumulate) {
-          Resect(cameras[ck], slot_data_.data() + k * 4 * W, slot_used_[k] & keep1, x1, y1, z1,
-                 acc(ck));
-        }
-        ++k;
-      }
-    }
-  };
-  int pending[2] = {-1, -1};
-  int n_pending = 0;
+  int pending = -1;
   const auto resect_pending = [&](int next) {
-    if (!options.stage_resection) return;
-    if (next < 0 || n_pending == 2) {
-      if (n_pending == 2) {
-        resect_pair(pending[0], pending[1]);
-      } else if (n_pending == 1) {
-        const double* xyz = xyz_[nxt].data() + pending[0] * 3 * W;
-        ResectGroup(groups_[pending[0]], cameras, xyz, xyz + W, xyz + 2 * W,
-                    flags_[nxt][pending[0]]);
-      }
-      n_pending = 0;
+    if (pending >= 0 && options.stage_resection) {
+      const Group& group = groups_[pending];
+      const double* xyz = xyz_[nxt].data() + pending * 3 * W;
+      ResectGroup(group, cameras, xyz, xyz + W, xyz + 2 * W, flags_[nxt][pending]);
     }
-    if (next >= 0) pending[n_pending++] = next;
+    pending = next;
   };
   for (int g = 0; g < n_groups_; ++g) {
     const Group& group = groups_[g];
