@@ -662,11 +662,8 @@ bool SeparateAdjuster::AndersonExtrapolate(const Eigen::VectorXd& x, const Eigen
   Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, 0, 16, 16> gram(m, m);
   Eigen::Matrix<double, Eigen::Dynamic, 1, 0, 16, 1> rhs(m);
   const auto col = [&](int age) { return (newest - age + slots) % slots; };
-  std::array<const double*, 17> f, gs;
-  for (int q = 0; q <= m; ++q) {
-    f[q] = f_hist_.col(col(q)).data();
-    gs[q] = g_hist_.col(col(q)).data();
-  }
+  std::array<const double*, 17> f;
+  for (int q = 0; q <= m; ++q) f[q] = f_hist_.col(col(q)).data();
   sweep::AndersonSystem(f.data(), m, metric_.data(), state_size_, gram.data(), gram.outerStride(),
                         rhs.data());
   const double reg = 1e-12 * std::max(gram.trace(), std::numeric_limits<double>::min());
@@ -674,12 +671,13 @@ bool SeparateAdjuster::AndersonExtrapolate(const Eigen::VectorXd& x, const Eigen
   Eigen::LDLT<decltype(gram)> ldlt(gram);
   const auto gamma = ldlt.solve(rhs).eval();
   if (!gamma.allFinite()) return false;
-  // next = g - sum_q gamma_q (g_q - g_{q+1}) = sum_k c_k g_k.
-  std::array<double, 17> c;
-  c[0] = 1.0 - gamma[0];
-  for (int k = 1; k < m; ++k) c[k] = gamma[k - 1] - gamma[k];
-  c[m] = gamma[m - 1];
-  sweep::CombineColumns(gs.data(), c.data(), m, state_size_, next->data());
+  // next = g - sum_q gamma_q (g_q - g_{q+1}), in this form: the
+  // differences of nearby iterates are small and exact, whereas the
+  // expanded sum_k c_k g_k loses digits to cancellation when gamma is large.
+  *next = g;
+  for (int q = 0; q < m; ++q) {
+    next->noalias() -= gamma[q] * (g_hist_.col(col(q)) - g_hist_.col(col(q + 1)));
+  }
   return next->allFinite();
 }
 
