@@ -609,20 +609,6 @@ void AndersonSystem(const double* const* f, int m, const double* mu, int n, doub
   AndersonSystemDispatch(std::make_integer_sequence<int, 16>{}, f, m, mu, n, gram, ld, rhs);
 }
 
-void CombineColumns(const double* const* g, const double* c, int m, int n, double* out) {
-  int i = 0;
-  for (; i + W <= n; i += W) {
-    V s = Set(c[0]) * Load(g[0] + i);
-    for (int k = 1; k <= m; ++k) s = Fma(Set(c[k]), Load(g[k] + i), s);
-    Store(out + i, s);
-  }
-  for (; i < n; ++i) {
-    double s = c[0] * g[0][i];
-    for (int k = 1; k <= m; ++k) s += c[k] * g[k][i];
-    out[i] = s;
-  }
-}
-
 // --- Camera parameters ------------------------------------------------------------
 
 CameraKind ChooseKind(const Intrinsics& k, bool intrinsics_adjusted) {

@@ -162,8 +162,6 @@ bool InverseBlockFast(const Eigen::Matrix<double, N, N>& n, Eigen::Matrix<double
 // dimension ld, both triangles) and rhs(p) = d_p . e; 1 <= m <= 16.
 void AndersonSystem(const double* const* f, int m, const double* mu, int n, double* gram, int ld,
                     double* rhs);
-// out = sum_{k <= m} c[k] * g[k] (n doubles each).
-void CombineColumns(const double* const* g, const double* c, int m, int n, double* out);
 
 enum class CameraKind : uint8_t { kPinhole, kOpenCv, kOpenCvAdjusted, kPhotogrammetric };
 

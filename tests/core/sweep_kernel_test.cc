@@ -1628,21 +1628,21 @@ TEST(SweepKernel, ClosedFormBlockSolveDecidesLikeTheReference) {
   EXPECT_GT(declined, 100);
 }
 
-// The one-pass Anderson system and combination against the formulas they
-// fuse, for every history length and state sizes that leave a tail.
+// The one-pass Anderson system against the formulas it fuses, for every history length and state
+// sizes that leave a tail.
 TEST(SweepKernel, AndersonSystemMatchesTheDotProducts) {
   std::mt19937_64 rng(5);
   std::normal_distribution<double> normal;
   for (const int n : {1, 7, 333}) {
     for (int m = 1; m <= 16; ++m) {
-      Eigen::MatrixXd f(n, m + 1), g(n, m + 1);
+      Eigen::MatrixXd f(n, m + 1);
       Eigen::VectorXd mu(n);
       for (int i = 0; i < n; ++i) {
         mu[i] = std::exp(normal(rng));
-        for (int k = 0; k <= m; ++k) f(i, k) = normal(rng), g(i, k) = normal(rng);
+        for (int k = 0; k <= m; ++k) f(i, k) = normal(rng);
       }
-      std::vector<const double*> fc(m + 1), gc(m + 1);
-      for (int k = 0; k <= m; ++k) fc[k] = f.col(k).data(), gc[k] = g.col(k).data();
+      std::vector<const double*> fc(m + 1);
+      for (int k = 0; k <= m; ++k) fc[k] = f.col(k).data();
       Eigen::MatrixXd gram = Eigen::MatrixXd::Constant(m, m, std::nan(""));
       Eigen::VectorXd rhs = Eigen::VectorXd::Constant(m, std::nan(""));
       sweep::AndersonSystem(fc.data(), m, mu.data(), n, gram.data(), m, rhs.data());
@@ -1653,13 +1653,6 @@ TEST(SweepKernel, AndersonSystemMatchesTheDotProducts) {
       const double scale = gram_ref.cwiseAbs().maxCoeff();
       EXPECT_LE((gram - gram_ref).cwiseAbs().maxCoeff(), 1e-13 * scale) << n << " " << m;
       EXPECT_LE((rhs - rhs_ref).cwiseAbs().maxCoeff(), 1e-13 * scale) << n << " " << m;
-
-      Eigen::VectorXd c(m + 1), out(n);
-      for (int k = 0; k <= m; ++k) c[k] = normal(rng);
-      sweep::CombineColumns(gc.data(), c.data(), m, n, out.data());
-      EXPECT_LE((out - g * c).cwiseAbs().maxCoeff(),
-                1e-13 * (g.cwiseAbs() * c.cwiseAbs()).maxCoeff())
-          << n << " " << m;
     }
   }
 }
