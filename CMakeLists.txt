@@ -20,6 +20,10 @@ option(SEPADJ_NATIVE "Compile for the build machine's CPU (-march=native)" OFF)
 option(SEPADJ_SANITIZE "Build with AddressSanitizer and UBSan" OFF)
 option(SEPADJ_BUILD_TESTS "Build the tests" ON)
 option(SEPADJ_BUILD_BENCH "Build the benchmarks" ON)
+# CI: the test programs and the command-line front-ends at -O1 (about half
+# their compile time); the libraries, the code under test, keep the build
+# type's optimisation. Never for a build that is installed or benchmarked.
+option(SEPADJ_LIGHT_FRONTENDS "Tests and CLI front-ends at -O1 (CI time)" OFF)
 
 # The portable build targets x86-64-v3 (AVX2 + FMA), the floor of current
 # industrial PCs; SEPADJ_NATIVE adds whatever the build machine has.

@@ -18,6 +18,9 @@ target_link_libraries(sepadj_daemon PUBLIC sepadj_core sepadj_drivers sepadj_idl
 
 file(GLOB SEPADJ_CLI_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/cli/*.cc)
 add_executable(sepadj ${SEPADJ_CLI_SOURCES})
+# One translation unit per few commands: they parse the same heavy headers
+# (CLI11, nlohmann-json, spdlog, Eigen), which was most of their compile time.
+set_target_properties(sepadj PROPERTIES UNITY_BUILD ON UNITY_BUILD_BATCH_SIZE 8)
 target_link_libraries(sepadj PRIVATE sepadj_daemon sepadj_drivers CLI11::CLI11 opencv_imgcodecs)
 
 add_executable(sepadjd ${CMAKE_CURRENT_SOURCE_DIR}/sepadjd/main.cc)
@@ -26,6 +29,10 @@ if(SEPADJ_SANITIZE)
   # Command-line parsing and printing: -Og halves their compile time under
   # the sanitizers; the libraries they call keep the preset's optimisation.
   target_compile_options(sepadj PRIVATE -Og)
+  target_compile_options(sepadjd PRIVATE -Og)
+elseif(SEPADJ_LIGHT_FRONTENDS)
+  target_compile_options(sepadj PRIVATE -O1)
+  target_compile_options(sepadjd PRIVATE -O1)
 endif()
 
 include(GNUInstallDirs)

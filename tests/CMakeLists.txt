@@ -19,6 +19,8 @@ function(sepadj_test_settings target group)
     # The code under test (the libraries) keeps the preset's optimisation;
     # the test programs themselves, set-up and checks, are built at -Og.
     target_compile_options(${target} PRIVATE -Og)
+  elseif(SEPADJ_LIGHT_FRONTENDS)
+    target_compile_options(${target} PRIVATE -O1)
   endif()
   if(group STREQUAL "daemon")
     target_link_libraries(${target} PRIVATE sepadj_daemon GTest::gtest GTest::gtest_main)

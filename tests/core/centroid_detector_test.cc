@@ -146,6 +146,10 @@ std::vector<double> Snrs(const UnitField& f, const RenderOptions& o, double sign
 }
 
 TEST(CentroidDetector, AccuracyOnSixToTwelvePixelTargetsAtPeakSnr50) {
+#if defined(__SANITIZE_ADDRESS__)
+  GTEST_SKIP() << "statistics over hundreds of rendered targets: run in the release tree (the "
+                  "detector's code paths run under the sanitizers in the other tests; CI time)";
+#endif
   // The DESIGN.md goal: RMS <= 0.012 px and |bias| <= 0.003 px on 6-12 px
   // targets at peak SNR >= 50, 8-bit and 12-bit, against the centre of the
   // imaged region (not the projected centre: the eccentricity is the
@@ -242,6 +246,10 @@ void ExpectSigmaMatchesScatter(PixelFormat format, double signal, double blur, d
 }
 
 TEST(CentroidDetector, PredictedSigmaMatchesObservedScatter) {
+#if defined(__SANITIZE_ADDRESS__)
+  GTEST_SKIP() << "statistics over hundreds of rendered targets: run in the release tree (the "
+                  "detector's code paths run under the sanitizers in the other tests; CI time)";
+#endif
   ExpectSigmaMatchesScatter(PixelFormat::kMono8, 3000, 1.0, 5, 21);  // peak SNR ~ 50
   ExpectSigmaMatchesScatter(PixelFormat::kMono16, 500, 0.7, 7, 22);  // ~ 15, background matters
   ExpectSigmaMatchesScatter(PixelFormat::kMono16, 20000, 1.5, 5,

@@ -54,6 +54,10 @@ Cell Score(const std::vector<Eigen::Vector2d>& found, const std::vector<TargetTr
 }
 
 TEST(CentroidSweep, SepadjAgainstOpenCvOverDiametersAndSnr) {
+#if defined(__SANITIZE_ADDRESS__)
+  GTEST_SKIP() << "statistics over hundreds of rendered targets: run in the release tree (the "
+                  "detector's code paths run under the sanitizers in the other tests; CI time)";
+#endif
   // 16-bit frames (quantisation out of the way), blur 1 px, tilts to 40 deg.
   const double background_e = 100, read_noise_e = 5;
   std::printf(

@@ -47,11 +47,17 @@ void Replace(std::string* text, const std::string& a, const std::string& b) {
   text->replace(at, a.size(), b);
 }
 
-// The demo cell at 10 Hz with camera `gige` (the fake GV camera at
+// The demo cell at 4 Hz with camera `gige` (the fake GV camera at
 // `gige_rate_hz`, 512 x 512, calibrated with focal length `gige_fx`).
 std::string CellYaml(const fs::path& results, double gige_rate_hz, double gige_fx) {
   std::string y = ReadFile(std::string(SEPADJ_SOURCE_DIR) + "/config/demo.yaml");
-  for (int k = 0; k < 4; ++k) Replace(&y, "{frame_rate_hz: 30,", "{frame_rate_hz: 10,");
+  // 4 Hz: the synthetic cameras render each frame (under the sanitizers
+  // ~100 ms), and a set waits for its slowest camera.
+  for (int k = 0; k < 4; ++k) Replace(&y, "{frame_rate_hz: 30,", "{frame_rate_hz: 4,");
+  // The part moves 8x slower, so that it moves as far per frame set as the
+  // demo's at 30 Hz (within the tracking gate).
+  Replace(&y, "rotation_deg_per_s: 6", "rotation_deg_per_s: 0.75");
+  Replace(&y, "oscillation_period_s: 8", "oscillation_period_s: 64");
   char gige[640];
   std::snprintf(gige, sizeof gige,
                 "  - id: gige\n"
@@ -74,7 +80,7 @@ std::string CellYaml(const fs::path& results, double gige_rate_hz, double gige_f
           "    queue_capacity: 64\n  results_file: " + results.string() + "\n");
   Replace(&y,
           "sync:\n  mode: sequence\n  max_wait_ms: 50\n  incomplete: partial\n  min_cameras: 2\n",
-          "sync: {mode: timestamp, tolerance_us: 40000, max_wait_ms: 150, incomplete: partial, "
+          "sync: {mode: timestamp, tolerance_us: 50000, max_wait_ms: 400, incomplete: partial, "
           "min_cameras: 3}\n");
   return y;
 }
@@ -169,7 +175,7 @@ TEST(AravisGvSepadjd, GigeCameraLostAndBackOthersMeasureSettingsReopenCalibratio
   ASSERT_TRUE(lost) << "the killed camera was not reported lost";
   EXPECT_EQ(lost->at("state"), "degraded");
   EXPECT_EQ(lost->at("cameras_lost"), 1);
-  std::this_thread::sleep_for(std::chrono::seconds(2));
+  std::this_thread::sleep_for(std::chrono::seconds(3));
   const size_t after_loss = testing::SplitLines(ReadFile(results)).size();
 
   // Back: the daemon reconnects by itself.
@@ -180,8 +186,8 @@ TEST(AravisGvSepadjd, GigeCameraLostAndBackOthersMeasureSettingsReopenCalibratio
   const double back_s = std::chrono::duration<double>(back_at - restarted).count();
   std::printf("GigE camera back in the status topic %.2f s after its process restarted\n", back_s);
   // Within 2 s of returning, plus the status period (1 s) and the camera
-  // process's own start-up on a loaded machine.
-  EXPECT_LT(back_s, 4.0);
+  // process's own start-up on a loaded machine (under the sanitizers too).
+  EXPECT_LT(back_s, 5.0);
 
   // What was measured while it was away.
   {
