@@ -26,6 +26,7 @@
 //   pipeline_allocations_per_set   those made on the pipeline thread (the
 //                            sync, Process, the hand-over to the queue)
 //   memcpy_ms                copying the 4 frames of a set once, same run
+//   measured                 part targets measured per set (of 96)
 //
 // The latency is measured in this process on one steady clock: complete
 // set = the pipeline thread's time when the output is handed over minus the
@@ -39,6 +40,7 @@
 #include <algorithm>
 #include <atomic>
 #include <chrono>
+#include <cstdio>
 #include <cstring>
 #include <filesystem>
 #include <thread>
@@ -107,6 +109,17 @@ const Recording& GetRecording() {
         "outputs:\n"
         "  dds: {enabled: true, domain: 88, topic_prefix: sepadjbench_, profile: " +
             dds::LoopbackProfilePath(SEPADJ_SOURCE_DIR) + ", queue_capacity: 64}\n");
+    // The part's targets, at their nominal (t = 0) coordinates, as the cell
+    // file lists them (CellYaml writes the control only).
+    y += "targets:\n  diameter: " + std::to_string(rec.cell.targets.back().diameter) +
+         "\n  points:\n";
+    for (const CellTarget& t : rec.cell.targets) {
+      if (t.control) continue;
+      char line[160];
+      std::snprintf(line, sizeof line, "    - {id: %lld, xyz: [%.17g, %.17g, %.17g]}\n",
+                    static_cast<long long>(t.id), t.xyz[0], t.xyz[1], t.xyz[2]);
+      y += line;
+    }
     // Every camera plays its recording in a loop.
     for (size_t at = 0; (at = y.find(", pace: max}", at)) != std::string::npos;) {
       y.replace(at, 12, ", pace: max, loop: true}");
@@ -198,6 +211,7 @@ void BM_EndToEnd(benchmark::State& state) {
   }
 
   std::atomic<int> processed{0};
+  std::atomic<long> measured_sum{0};  // part targets measured, after the warm-up
   std::atomic<long> pipeline_allocations{0};
   long allocations_at_warmup = 0, pipeline_at_warmup = 0;
   int64_t warm_start_ns = 0;
@@ -219,6 +233,11 @@ void BM_EndToEnd(benchmark::State& state) {
       complete_ns[n] = NowNs() - static_cast<int64_t>(own_us * 1e3f);
       process_us[n] = own_us;
     }
+    int part_measured = 0;
+    for (const output::TargetOutput& t : frame.targets) {
+      part_measured += (t.flags & output::kTargetMeasured) && !(t.flags & output::kTargetControl);
+    }
+    if (n >= kWarmup) measured_sum.fetch_add(part_measured, std::memory_order_relaxed);
     renumbered = frame;  // within the reserved sizes after the first set
     renumbered.sequence = static_cast<uint64_t>(n);
     queue.TryPush(renumbered);
@@ -310,6 +329,7 @@ void BM_EndToEnd(benchmark::State& state) {
   state.counters["subscriber_allocations_per_set"] =
       static_cast<double>(subscriber_allocations) / sets_done;
   state.counters["memcpy_ms"] = At(memcpy_ms, 0.5);
+  state.counters["measured"] = static_cast<double>(measured_sum.load()) / sets_done;
 }
 BENCHMARK(BM_EndToEnd)
     ->ArgName("dds")

@@ -9,9 +9,9 @@ bash scripts/install-deps.sh
 # The Python cyclonedds package for the Python subscriber's DDS test.
 bash scripts/python-venv.sh
 jobs=$(nproc)
-# One test more than cores: the process, DDS and camera tests spend much of
-# their time waiting (recorded pace, discovery, streaming).
-test_jobs=$((jobs + 1))
+# Two tests more than cores: the process, DDS and camera tests spend much
+# of their time waiting (recorded pace, discovery, streaming).
+test_jobs=$((jobs + 2))
 
 echo "== format check (clang-format, .clang-format)"
 mapfile -t sources < <(git ls-files '*.h' '*.cc')

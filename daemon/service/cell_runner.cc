@@ -1,6 +1,8 @@
 #include "daemon/service/cell_runner.h"
 
 #include <spdlog/spdlog.h>
+#include <sys/resource.h>
+#include <unistd.h>
 
 #include <chrono>
 #include <cmath>
@@ -498,6 +500,13 @@ bool CellRunner::ReplaceSource(Camera& cam, int j, CellSource next, bool fallbac
 
 void CellRunner::CameraLoop(int j) noexcept {
   Camera& cam = *cameras_[j];
+  if (options_.lossless && cam.spec.recorded_time) {
+    // Replay: the recording is read (and CRC-checked) as fast as the
+    // pipeline takes it; this thread yields the cores to the measurement
+    // path (pipeline, output), whose latency a replay reports. Raising
+    // one's own niceness needs no privilege.
+    (void)::setpriority(PRIO_PROCESS, static_cast<id_t>(::gettid()), 10);
+  }
   const int64_t timeout_ns = static_cast<int64_t>(options_.camera_timeout_s * 1e9);
   drivers::Frame back;
   // Frames in the pipeline's hands (pushed, not yet back): a source is

@@ -17,7 +17,8 @@
 // Live cameras: when the pipeline falls behind and a camera's ring is full
 // the new frame is dropped and counted (measurement stays current). With
 // `lossless` (replay) the camera thread waits instead: every recorded frame
-// is processed.
+// is processed, and a player's thread runs at niceness 10 so that reading
+// the recording never delays the measurement path.
 //
 // A camera that delivers no frame for camera_timeout_s, or whose source
 // reports the device lost, is not ok (status); it is ok again with its next

@@ -142,6 +142,13 @@ double GigeRate(StatusReader* reader) {
 }
 
 TEST(AravisGvSepadjd, GigeCameraLostAndBackOthersMeasureSettingsReopenCalibrationRefused) {
+#if defined(__SANITIZE_ADDRESS__)
+  // Four 1 MPix cameras rendered live (~100 ms a frame each under the
+  // sanitizers) beside the other tests stall the sanitized daemon on 2
+  // cores. The re-open runs under the sanitizers in cell_runner_test, the
+  // GigE driver in aravis_gv_test.
+  GTEST_SKIP() << "live rendering is too slow for the sanitized build: release tree only";
+#endif
   const fs::path dir =
       fs::temp_directory_path() / ("aravis_gv_sepadjd_" + std::to_string(::getpid()));
   fs::remove_all(dir);
