@@ -83,14 +83,7 @@ struct Recording {
 const Recording& GetRecording() {
   static const Recording r = [] {
     Recording rec;
-    testing::CellOptions o;
-    o.width = 1024;
-    o.height = 1024;
-    o.focal_px = 1400;
-    o.part_columns = 12;
-    o.part_rows = 8;
-    o.part_spacing_x = 40;
-    o.part_spacing_y = 40;
+    const testing::CellOptions o = testing::BenchmarkCellOptions();
     rec.cell = testing::MakeCell(o);
     rec.dir = fs::temp_directory_path() / ("sepadj_e2e_bench_" + std::to_string(::getpid()));
     g_recording_dir = rec.dir;

@@ -45,14 +45,7 @@ struct Scene {
 const Scene& GetScene() {
   static const Scene scene = [] {
     Scene s;
-    testing::CellOptions o;
-    o.width = 1024;
-    o.height = 1024;
-    o.focal_px = 1400;
-    o.part_columns = 12;
-    o.part_rows = 8;
-    o.part_spacing_x = 40;
-    o.part_spacing_y = 40;
+    const testing::CellOptions o = testing::BenchmarkCellOptions();
     s.cell = testing::MakeCell(o);
     for (int k = 0; k < kSets; ++k) s.sets.push_back(testing::RenderCell(s.cell, k, 500 + k));
     return s;

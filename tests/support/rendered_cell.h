@@ -51,6 +51,19 @@ struct CellOptions {
   double part_spacing_x = 80, part_spacing_y = 70;
 };
 
+// The benchmarks' cell (pipeline_benchmark, end_to_end_benchmark).
+inline CellOptions BenchmarkCellOptions() {
+  CellOptions o;
+  o.width = 1024;
+  o.height = 1024;
+  o.focal_px = 1400;
+  o.part_columns = 12;
+  o.part_rows = 8;
+  o.part_spacing_x = 40;
+  o.part_spacing_y = 40;
+  return o;
+}
+
 inline Cell MakeCell(const CellOptions& o = {}) {
   Cell cell;
   const Eigen::Vector3d centers[] = {
