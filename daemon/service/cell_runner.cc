@@ -318,9 +318,9 @@ Result<std::unique_ptr<CellRunner>> CellRunner::Create(const config::CellConfig&
 
   // Every frame the pipeline side may hold (ring, sync, the set being
   // processed) plus the one being filled: the source's pool never runs dry.
-  RunnerOptions source_options = options;
-  source_options.buffer_count = r->slots_per_camera_ + 2;
-  Result<std::vector<CellSource>> sources = MakeCellSources(cell, source_options);
+  r->source_options_ = options;
+  r->source_options_.buffer_count = r->slots_per_camera_ + 2;
+  Result<std::vector<CellSource>> sources = MakeCellSources(cell, r->source_options_);
   if (!sources.ok()) return sources.error();
   for (CellSource& source : *sources) {
     auto cam = std::make_unique<Camera>();
@@ -454,16 +454,14 @@ Result<std::vector<int>> CellRunner::ChangedCameras(const config::CellConfig& ce
 
 Status CellRunner::ReopenCameras(const config::CellConfig& cell, const std::vector<int>& cameras) {
   if (cameras.empty()) return Status::Ok();
-  RunnerOptions source_options = options_;
-  source_options.buffer_count = slots_per_camera_ + 2;
-  Result<std::vector<CellSource>> next = MakeCellSources(cell, source_options);
+  Result<std::vector<CellSource>> next = MakeCellSources(cell, source_options_);
   if (!next.ok()) return Status(next.error());
   config::CellConfig running = cell_;
   for (size_t j = 0; j < cameras_.size(); ++j) {
     std::lock_guard<std::mutex> lock(cameras_[j]->config_mutex);
     running.cameras[j] = cameras_[j]->config;
   }
-  Result<std::vector<CellSource>> fallback = MakeCellSources(running, source_options);
+  Result<std::vector<CellSource>> fallback = MakeCellSources(running, source_options_);
   if (!fallback.ok()) return Status(fallback.error());
   for (int j : cameras) {
     auto job = std::make_unique<Reopen>();
@@ -531,9 +529,7 @@ void CellRunner::CameraLoop(int j) noexcept {
       std::lock_guard<std::mutex> lock(cam.config_mutex);
       one.cameras = {cam.config};
     }
-    RunnerOptions source_options = options_;
-    source_options.buffer_count = slots_per_camera_ + 2;
-    Result<std::vector<CellSource>> s = MakeCellSources(one, source_options);
+    Result<std::vector<CellSource>> s = MakeCellSources(one, source_options_);
     if (s.ok()) {
       retry.emplace(std::move(s->front()));
     } else {

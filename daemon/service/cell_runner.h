@@ -170,6 +170,9 @@ class CellRunner {
   void ReturnFrame(int handle) noexcept;
 
   RunnerOptions options_;
+  // options_ with the sources' pool size: what every source is made with
+  // (start-up and re-opens).
+  RunnerOptions source_options_;
   std::vector<std::string> camera_ids_;
   size_t targets_ = 0;
   std::vector<std::unique_ptr<Camera>> cameras_;
