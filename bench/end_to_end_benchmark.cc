@@ -8,9 +8,14 @@
 // service::CellRunner as sepadjd runs it, with the cameras waiting rather
 // than dropping (lossless) so that every frame set goes through.
 //
-// BM_EndToEnd/dds:D (one iteration = kSets frame sets after kWarmup).
-// D = 1: published over DDS and taken by the subscriber; D = 0: the output
-// thread's sink only notes the time (the path without DDS). Counters:
+// BM_EndToEnd/dds:D/preload:P (one iteration = kSets frame sets after
+// kWarmup). D = 1: published over DDS and taken by the subscriber; D = 0:
+// the output thread's sink only notes the time (the path without DDS).
+// P = 0: the players read each frame from its file and check its CRC
+// (sepadj replay); P = 1: each player reads its pass into memory at start
+// and lends the frames from there without a copy (sepadj replay
+// --preload), as a camera driver lends its buffers: the cores are then the
+// pipeline's, as with cameras. Counters:
 //   sets_per_s               frame sets processed per second (wall)
 //   p50_ms, p99_ms, max_ms   latency from the complete frame set (the sync
 //                            hands it to the pipeline) to the DDS sample
@@ -197,6 +202,7 @@ void BM_EndToEnd(benchmark::State& state) {
   service::RunnerOptions ro;
   ro.max_pace = true;
   ro.lossless = true;
+  ro.preload = state.range(1) != 0;
   auto runner = service::CellRunner::Create(*cell, ro);
   if (!runner.ok()) {
     state.SkipWithError(runner.error().message.c_str());
@@ -325,9 +331,10 @@ void BM_EndToEnd(benchmark::State& state) {
   state.counters["measured"] = static_cast<double>(measured_sum.load()) / sets_done;
 }
 BENCHMARK(BM_EndToEnd)
-    ->ArgName("dds")
-    ->Arg(1)
-    ->Arg(0)
+    ->ArgNames({"dds", "preload"})
+    ->Args({1, 0})
+    ->Args({1, 1})
+    ->Args({0, 1})
     ->Iterations(1)
     ->Unit(benchmark::kMillisecond);
 

@@ -1,5 +1,5 @@
 // sepadj replay RECORDING --config CELL.yaml [-o RESULTS.jsonl] [--publish]
-//     [--pace recorded|max] [--json]
+//     [--pace recorded|max] [--preload] [--json]
 //
 // Runs the daemon's pipeline (service::CellRunner: the same sources,
 // sync, centroiding, correspondence, adjustment) on a recording, every
@@ -8,6 +8,9 @@
 // outputs for the sinks (lossless), so the figures describe every
 // recorded frame set. The results file has the daemon's JSON Lines;
 // --publish also sends them over DDS with the cell's settings.
+// --preload reads the recording into memory first (checked once) and plays
+// it from there: the latency figures are then the pipeline's, not the
+// disk's.
 //
 // Progress on a terminal (stderr). At the end a summary: frame sets
 // (complete, partial, dropped), per-stage latency (median, p99, max: sync
@@ -51,6 +54,7 @@ struct ReplayArgs {
   std::string output;
   bool publish = false;
   std::string pace = "max";
+  bool preload = false;
   bool json = false;
 };
 
@@ -156,6 +160,7 @@ int RunReplay(const ReplayArgs& args) {
   options.replay_recording = args.recording;
   options.max_pace = args.pace == "max";
   options.lossless = true;
+  options.preload = args.preload;
   Result<std::unique_ptr<service::CellRunner>> created = service::CellRunner::Create(cell, options);
   if (!created.ok()) {
     std::fprintf(stderr, "%s\n", created.error().message.c_str());
@@ -333,6 +338,9 @@ void AddReplay(CLI::App& app) {
   cmd->add_option("--pace", args->pace, "recorded: at the recorded rate; max: as fast as possible")
       ->check(CLI::IsMember({"recorded", "max"}))
       ->capture_default_str();
+  cmd->add_flag("--preload", args->preload,
+                "Read the recording into memory first and play it from there (no disk reads "
+                "while measuring)");
   cmd->add_flag("--json", args->json, "Print the summary as one JSON object");
   cmd->callback([args] { SetExitCode(RunReplay(*args)); });
 }

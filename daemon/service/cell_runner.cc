@@ -69,6 +69,7 @@ Result<CellSource> MakeSource(const config::CameraConfig& camera, const RunnerOp
                  : drivers::PlayerOptions::Pace::kRecorded;
     p.loop = !replay && s.loop;
     p.buffer_count = options.buffer_count;
+    p.preload = options.preload;
     if (Status st = p.Validate(); !st.ok()) return Error{st.message()};
     spec.source = std::make_unique<drivers::PlayerSource>(p);
     spec.recorded_time = true;

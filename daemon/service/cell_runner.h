@@ -63,6 +63,7 @@ struct RunnerOptions {
   std::string replay_recording;
   bool max_pace = false;  // players: as fast as the pipeline takes frames
   bool lossless = false;  // wait instead of dropping frames (replay)
+  bool preload = false;   // players: each pass read into memory once (PlayerOptions)
   double camera_timeout_s = 2.0;
   int threads = 2;        // centroiding threads
   int buffer_count = 16;  // set by the runner: frames in each source's pool

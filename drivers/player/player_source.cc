@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <charconv>
 #include <cstdio>
+#include <cstdlib>
 #include <thread>
 
 #include "drivers/address_options.h"
@@ -44,13 +45,15 @@ Result<PlayerOptions> ParsePlayerAddress(const std::string& address) {
             if (!ParseAddressNumber(value, &o.speed)) {
               return Error{where + "speed \"" + value + "\" is not a number"};
             }
+          } else if (key == "preload") {
+            o.preload = value != "0";
           } else if (key == "start_s") {
             if (!ParseAddressNumber(value, &o.start_offset_s)) {
               return Error{where + "start_s \"" + value + "\" is not a number"};
             }
           } else {
             return Error{where + "unknown option \"" + key +
-                         "\" (known: camera, pace, speed, loop, start_s)"};
+                         "\" (known: camera, pace, speed, loop, start_s, preload)"};
           }
           return Status::Ok();
         });
@@ -129,11 +132,79 @@ Status PlayerSource::OpenImpl() {
   const int64_t span = order_.back().index->timestamp_ns - order_[first_].index->timestamp_ns;
   const std::size_t n = order_.size() - first_;
   pass_span_ns_ = span + (n > 1 ? span / static_cast<int64_t>(n - 1) : 1);
+  if (options_.preload) return Preload();
   Result<std::unique_ptr<FramePool>> pool = FramePool::Create(options_.buffer_count, max_bytes);
   if (!pool.ok()) return Status(pool.error());
   pool_ = std::move(*pool);
   path_.assign(options_.directory.size() + 512, '\0');
   return Status::Ok();
+}
+
+void PlayerSource::FreeAligned::operator()(std::byte* p) const noexcept { std::free(p); }
+
+const RecordedCamera& PlayerSource::CameraOf(const Entry& e) const {
+  return manifest_.cameras[static_cast<std::size_t>(e.camera)];
+}
+
+std::size_t PlayerSource::FrameBytes(const Entry& e) const {
+  const RecordedCamera& cam = CameraOf(e);
+  return static_cast<std::size_t>(cam.width) * cam.height * BytesPerPixel(cam.pixel_format);
+}
+
+PgmExpectation PlayerSource::Expectation(const Entry& e) const {
+  const RecordedCamera& cam = CameraOf(e);
+  return {cam.width, cam.height, cam.pixel_format, cam.significant_bits,
+          options_.verify_checksums ? &e.index->crc32 : nullptr};
+}
+
+std::string PlayerSource::DamagedFrame(const Status& read, const Entry& e) const {
+  return read.message() + " (camera " + CameraOf(e).id + ", frame " +
+         std::to_string(e.index->frame) + ", sequence " + std::to_string(e.index->sequence) + ")";
+}
+
+Status PlayerSource::Preload() {
+  // Each frame at a 64-byte boundary, as the pool's buffers are.
+  std::size_t total = 0;
+  preloaded_offset_.assign(order_.size(), 0);
+  for (std::size_t k = first_; k < order_.size(); ++k) {
+    preloaded_offset_[k] = total;
+    total += (FrameBytes(order_[k]) + 63) / 64 * 64;
+  }
+  auto mib = [](std::size_t bytes) {
+    char text[32];
+    if (bytes < (std::size_t{1} << 20)) {
+      std::snprintf(text, sizeof text, "%zu bytes", bytes);
+    } else {
+      std::snprintf(text, sizeof text, "%.1f MiB", static_cast<double>(bytes) / (1 << 20));
+    }
+    return std::string(text);
+  };
+  if (total > options_.preload_limit_bytes) {
+    return Error{options_.directory + ": preload: one pass is " + mib(total) +
+                 ", more than the limit of " + mib(options_.preload_limit_bytes) +
+                 "; play it from disk (without preload)"};
+  }
+  preloaded_.reset(
+      static_cast<std::byte*>(std::aligned_alloc(64, std::max<std::size_t>(total, 64))));
+  if (!preloaded_) {
+    return Error{options_.directory + ": preload: cannot allocate " + mib(total)};
+  }
+  preload_errors_.assign(order_.size(), std::string());
+  for (std::size_t k = first_; k < order_.size(); ++k) {
+    const Entry& e = order_[k];
+    const std::string path = options_.directory + "/" + CameraOf(e).id + "/" + e.index->file;
+    if (Status s = ReadPgmInto(path.c_str(), Expectation(e),
+                               {preloaded_.get() + preloaded_offset_[k], FrameBytes(e)});
+        !s.ok()) {
+      preload_errors_[k] = DamagedFrame(s, e);
+      warnings_.push_back(preload_errors_[k]);
+    }
+  }
+  return Status::Ok();
+}
+
+void PlayerSource::ReturnBuffer(void*, uint32_t) noexcept {
+  lent_.fetch_sub(1, std::memory_order_release);
 }
 
 Result<ConfigReport> PlayerSource::ConfigureImpl(const CameraSettings& s) {
@@ -149,13 +220,13 @@ Result<ConfigReport> PlayerSource::ConfigureImpl(const CameraSettings& s) {
     return Error{spec() + ": a recording cannot change:" + refused};
   }
   ConfigReport report;
-  if (s.buffer_count != options_.buffer_count) {
+  if (s.buffer_count != options_.buffer_count && pool_) {
     Result<std::unique_ptr<FramePool>> pool =
         FramePool::Create(s.buffer_count, pool_->buffer_bytes());
     if (!pool.ok()) return pool.error();
     pool_ = std::move(*pool);
-    options_.buffer_count = s.buffer_count;
   }
+  options_.buffer_count = s.buffer_count;  // preload: how many frames may be lent at once
   return report;
 }
 
@@ -172,6 +243,9 @@ void PlayerSource::CloseImpl() noexcept {
   order_.clear();
   indexes_.clear();
   pool_.reset();
+  preloaded_.reset();
+  preloaded_offset_.clear();
+  preload_errors_.clear();
 }
 
 FrameResult PlayerSource::NextImpl(Deadline deadline) noexcept {
@@ -194,25 +268,35 @@ FrameResult PlayerSource::NextImpl(Deadline deadline) noexcept {
     }
     std::this_thread::sleep_until(Deadline(std::chrono::nanoseconds(due_ns)));
   }
-  Frame frame = pool_->Acquire();
+  Frame frame;
+  if (preloaded_) {
+    // Lent from memory: as many at once as the pool would hold.
+    if (lent_.load(std::memory_order_acquire) < options_.buffer_count) {
+      lent_.fetch_add(1, std::memory_order_acq_rel);
+      frame = Frame(this, nullptr, static_cast<uint32_t>(cursor_),
+                    preloaded_.get() + preloaded_offset_[cursor_]);
+    }
+  } else {
+    frame = pool_->Acquire();
+  }
   if (!frame.valid()) {
     return FrameResult(SourceErrorKind::kWrongState,
-                       spec() + ": all " + std::to_string(pool_->count()) +
+                       spec() + ": all " + std::to_string(options_.buffer_count) +
                            " frame buffers are held by the consumer; release frames");
   }
-  ++cursor_;
-  std::snprintf(path_.data(), path_.size(), "%s/%s/%s", options_.directory.c_str(), cam.id.c_str(),
-                e.index->file.c_str());
-  const PgmExpectation expected{cam.width, cam.height, cam.pixel_format, cam.significant_bits,
-                                options_.verify_checksums ? &e.index->crc32 : nullptr};
-  const std::size_t bytes =
-      static_cast<std::size_t>(cam.width) * cam.height * BytesPerPixel(cam.pixel_format);
-  if (Status s = ReadPgmInto(path_.data(), expected, {frame.mutable_data(), bytes}); !s.ok()) {
+  const std::size_t played = cursor_++;
+  if (preloaded_ && !preload_errors_[played].empty()) {
     ++stats_.frames_lost;
-    return FrameResult(SourceErrorKind::kCorruptFrame,
-                       s.message() + " (camera " + cam.id + ", frame " +
-                           std::to_string(e.index->frame) + ", sequence " +
-                           std::to_string(e.index->sequence) + ")");
+    return FrameResult(SourceErrorKind::kCorruptFrame, preload_errors_[played]);
+  }
+  if (!preloaded_) {
+    std::snprintf(path_.data(), path_.size(), "%s/%s/%s", options_.directory.c_str(),
+                  cam.id.c_str(), e.index->file.c_str());
+    if (Status s = ReadPgmInto(path_.data(), Expectation(e), {frame.mutable_data(), FrameBytes(e)});
+        !s.ok()) {
+      ++stats_.frames_lost;
+      return FrameResult(SourceErrorKind::kCorruptFrame, DamagedFrame(s, e));
+    }
   }
   frame.camera_id = cam.id;
   frame.sequence = e.index->sequence;

@@ -14,10 +14,19 @@
 // at Open() and listed in warnings().
 //
 // Spec: "player:DIR[?camera=ID][&pace=recorded|fast][&speed=X][&loop=1]
-// [&start_s=S]". Next() reads into a preallocated pool: no allocation on
-// the success path (file reads are system calls).
+// [&start_s=S][&preload=1]". Next() reads into a preallocated pool: no
+// allocation on the success path (file reads are system calls).
+//
+// preload=1: Open() reads every frame of a pass once (checking its CRC)
+// into memory, and Next() lends frames from there, without a copy or a
+// system call, as a camera's driver lends its DMA buffers. For replays
+// that measure the pipeline rather than the disk; the memory is the
+// pass's frames (refused above preload_limit_bytes). A damaged frame is
+// found at Open() (listed in warnings()) and still reported by Next() in
+// its turn.
 #pragma once
 
+#include <atomic>
 #include <memory>
 #include <string>
 #include <vector>
@@ -38,7 +47,9 @@ struct PlayerOptions {
   bool loop = false;
   double start_offset_s = 0;  // from the first recorded frame
   bool verify_checksums = true;
-  int buffer_count = 8;
+  int buffer_count = 8;  // frames the consumer may hold at once
+  bool preload = false;
+  std::size_t preload_limit_bytes = std::size_t{8} << 30;
 
   Status Validate() const;
 };
@@ -46,7 +57,7 @@ struct PlayerOptions {
 Result<PlayerOptions> ParsePlayerAddress(const std::string& address);
 Result<std::unique_ptr<FrameSource>> CreatePlayerSource(const std::string& address);
 
-class PlayerSource final : public FrameSource {
+class PlayerSource final : public FrameSource, private BufferOwner {
  public:
   explicit PlayerSource(PlayerOptions options);
   ~PlayerSource() override;
@@ -69,6 +80,18 @@ class PlayerSource final : public FrameSource {
     int camera;
     const IndexEntry* index;
   };
+  struct FreeAligned {
+    void operator()(std::byte* p) const noexcept;
+  };
+  Status Preload();
+  const RecordedCamera& CameraOf(const Entry& e) const;
+  std::size_t FrameBytes(const Entry& e) const;
+  PgmExpectation Expectation(const Entry& e) const;
+  // A read error with the camera, frame and sequence it concerns.
+  std::string DamagedFrame(const Status& read, const Entry& e) const;
+  // A preloaded frame given back (BufferOwner).
+  void ReturnBuffer(void* handle, uint32_t slot) noexcept override;
+
   PlayerOptions options_;
   Manifest manifest_;
   std::vector<CameraIndex> indexes_;
@@ -82,6 +105,12 @@ class PlayerSource final : public FrameSource {
   int64_t pass_span_ns_ = 0;
   int64_t play_start_host_ns_ = 0;
   int64_t first_timestamp_ns_ = 0;
+  // preload: the pass's frames, and per entry of order_ its offset in
+  // there or the error that made it unreadable.
+  std::unique_ptr<std::byte, FreeAligned> preloaded_;
+  std::vector<std::size_t> preloaded_offset_;
+  std::vector<std::string> preload_errors_;
+  std::atomic<int> lent_{0};
 };
 
 }  // namespace sepadj::drivers

@@ -1,7 +1,7 @@
 // `sepadj replay` as a process on a rendered recording: every frame set
-// processed, the results file within 0.05 mm of the truth, the summary's
-// counts and latencies, and clear errors for a recording that does not fit
-// the cell.
+// processed, the results file within 0.05 mm of the truth (and the same
+// with --preload), the summary's counts and latencies, and clear errors for a recording that does
+// not fit the cell.
 #include <gtest/gtest.h>
 
 #include <filesystem>
@@ -81,6 +81,20 @@ TEST_F(ReplayCliTest, ProcessesEveryFrameSetAndSummarises) {
       EXPECT_LT((Eigen::Vector3d(xyz[0], xyz[1], xyz[2]) - rec.truth[k][t]).norm(), 0.05)
           << "frame " << k << " target " << t;
     }
+  }
+  // --preload plays the same frames from memory: the same targets, to the bit.
+  const fs::path preloaded = dir_ / "preloaded.jsonl";
+  ChildProcess again({SEPADJ_CLI, "replay", rec.directory, "--config", config.string(), "-o",
+                      preloaded.string(), "--preload", "--json"});
+  const std::string out_again = again.ReadAll();
+  ASSERT_EQ(again.Wait(), 0) << out_again;
+  EXPECT_EQ(nlohmann::json::parse(out_again).at("frame_sets"), 10);
+  const std::vector<std::string> lines_again = SplitLines(ReadFile(preloaded));
+  ASSERT_EQ(lines_again.size(), lines.size());
+  for (size_t k = 0; k < lines.size(); ++k) {
+    EXPECT_EQ(nlohmann::json::parse(lines_again[k]).at("targets"),
+              nlohmann::json::parse(lines[k]).at("targets"))
+        << "frame set " << k;
   }
 }
 

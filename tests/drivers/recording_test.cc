@@ -132,7 +132,7 @@ TEST(PlayerAddress, OptionsAndTheirErrors) {
   ASSERT_FALSE(unknown.ok());
   EXPECT_EQ(unknown.error().message,
             "player:/rec?&colour=1: unknown option \"colour\" (known: camera, pace, speed, loop, "
-            "start_s)");
+            "start_s, preload)");
 }
 
 TEST(Recording, ManifestDescribesTheCameras) {
@@ -350,6 +350,111 @@ TEST(Player, SteadyPlaybackAllocatesNothing) {
     ASSERT_TRUE(r.ok());
   }
   EXPECT_EQ(scope.count(), 0);
+  fs::remove_all(dir);
+}
+
+// preload=1: the same frames, in the same order, lent from memory: the
+// same entry has the same pixels' address on every pass (no copy), the
+// consumer may hold buffer_count frames, and nothing is allocated.
+TEST(Player, PreloadLendsTheSameFramesFromMemory) {
+  const fs::path dir = TempDir("preload");
+  WriteRecording(dir, 4);
+  auto from_disk = OpenPlayer(dir.string() + "?loop=1");
+  auto preloaded = OpenPlayer(dir.string() + "?loop=1&preload=1");
+  ASSERT_NE(from_disk, nullptr);
+  ASSERT_NE(preloaded, nullptr);
+  std::vector<const std::byte*> first_pass;
+  for (int i = 0; i < 16; ++i) {  // two passes of 8
+    FrameResult a = from_disk->Next(DeadlineIn(seconds(5)));
+    FrameResult b = preloaded->Next(DeadlineIn(seconds(5)));
+    ASSERT_TRUE(a.ok()) << a.message();
+    ASSERT_TRUE(b.ok()) << b.message();
+    EXPECT_EQ(b.frame().camera_id, a.frame().camera_id);
+    EXPECT_EQ(b.frame().sequence, a.frame().sequence);
+    EXPECT_EQ(b.frame().timestamp_ns, a.frame().timestamp_ns);
+    EXPECT_EQ(b.frame().flags, a.frame().flags);
+    EXPECT_EQ(b.frame().stride_bytes, a.frame().stride_bytes);
+    ExpectContent(b.frame());
+    EXPECT_EQ(reinterpret_cast<uintptr_t>(b.frame().row(0)) % 64, 0u);
+    if (i < 8) {
+      first_pass.push_back(b.frame().row(0));
+    } else {
+      EXPECT_EQ(b.frame().row(0), first_pass[static_cast<size_t>(i - 8)]) << i;
+    }
+  }
+  // The consumer holds every frame it may: the next is refused, and plays
+  // once one is given back.
+  std::vector<FrameResult> held;
+  for (int i = 0; i < PlayerOptions().buffer_count; ++i) {
+    held.push_back(preloaded->Next(DeadlineIn(seconds(5))));
+    ASSERT_TRUE(held.back().ok()) << held.back().message();
+  }
+  FrameResult refused = preloaded->Next(DeadlineIn(seconds(5)));
+  ASSERT_EQ(refused.kind(), SourceErrorKind::kWrongState);
+  EXPECT_NE(refused.message().find("all 8 frame buffers are held"), std::string::npos)
+      << refused.message();
+  held.pop_back();
+  EXPECT_TRUE(preloaded->Next(DeadlineIn(seconds(5))).ok());
+  held.clear();
+  test_support::AllocationScope scope;
+  for (int i = 0; i < 50; ++i) {
+    FrameResult r = preloaded->Next(DeadlineIn(seconds(5)));
+    ASSERT_TRUE(r.ok());
+  }
+  EXPECT_EQ(scope.count(), 0);
+  fs::remove_all(dir);
+}
+
+// Damage is found while preloading (warnings), and each damaged frame is
+// still reported in its turn, with the same message as from disk.
+TEST(Player, PreloadReportsDamagedFramesInTheirTurnAndRefusesAPassTooLarge) {
+  const fs::path dir = TempDir("preload_damage");
+  WriteRecording(dir, 5);
+  fs::resize_file(dir / "cam8" / "frame_00000001.pgm", 200);
+  {
+    std::fstream f(dir / "cam8" / "frame_00000003.pgm",
+                   std::ios::binary | std::ios::in | std::ios::out);
+    f.seekp(-5, std::ios::end);
+    f.put('\x7f');
+  }
+  auto source = CreateSource("player:" + dir.string() + "?camera=cam8&preload=1");
+  ASSERT_TRUE(source.ok());
+  ASSERT_TRUE((*source)->Open().ok());
+  auto* player = static_cast<PlayerSource*>(source->get());
+  ASSERT_EQ(player->warnings().size(), 2u);
+  EXPECT_NE(player->warnings()[0].find("frame_00000001.pgm: truncated"), std::string::npos)
+      << player->warnings()[0];
+  ASSERT_TRUE((*source)->Start().ok());
+  std::vector<std::string> errors;
+  std::vector<uint64_t> played;
+  for (;;) {
+    FrameResult r = (*source)->Next(DeadlineIn(seconds(5)));
+    if (r.ok()) {
+      played.push_back(r.frame().sequence);
+      ExpectContent(r.frame());
+      continue;
+    }
+    if (r.kind() == SourceErrorKind::kEndOfStream) break;
+    ASSERT_EQ(r.kind(), SourceErrorKind::kCorruptFrame) << r.message();
+    errors.push_back(r.message());
+  }
+  EXPECT_EQ(played, (std::vector<uint64_t>{100, 102, 105}));
+  ASSERT_EQ(errors.size(), 2u);
+  EXPECT_NE(errors[0].find("frame 1, sequence 101"), std::string::npos) << errors[0];
+  EXPECT_NE(errors[1].find("CRC"), std::string::npos) << errors[1];
+  EXPECT_EQ(player->stats().frames_lost, 2u);
+
+  PlayerOptions o;
+  o.directory = dir.string();
+  o.preload = true;
+  o.preload_limit_bytes = 5000;  // 5 x (1200 + 768) bytes, each frame at a 64-byte boundary
+  PlayerSource too_large(o);
+  Status s = too_large.Open();
+  ASSERT_FALSE(s.ok());
+  EXPECT_EQ(s.message(),
+            dir.string() +
+                ": preload: one pass is 9920 bytes, more than the limit of 5000 bytes; "
+                "play it from disk (without preload)");
   fs::remove_all(dir);
 }
 
