@@ -68,7 +68,7 @@ using Clock = std::chrono::steady_clock;
 
 constexpr int kDistinct = 24;  // rendered part positions
 constexpr int kWarmup = 30;
-constexpr int kSets = 300;
+constexpr int kSets = 1000;
 constexpr int kMaxSequence = 1 << 16;
 
 int64_t NowNs() {

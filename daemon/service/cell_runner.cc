@@ -246,6 +246,10 @@ struct CellRunner::Camera {
   CellSource spec;
   SpscRing<drivers::Frame> to_pipeline{kRingFrames};
   std::unique_ptr<SpscRing<drivers::Frame>> returned;
+  // Lossless, ring full: the camera thread sets wants_room and waits on
+  // `taken`, which the pipeline thread releases when it takes a frame.
+  std::atomic<bool> wants_room{false};
+  std::counting_semaphore<> taken{0};
   std::thread thread;
   // Pipeline thread: the frames it holds, by slot.
   std::vector<drivers::Frame> held;
@@ -598,9 +602,10 @@ void CellRunner::CameraLoop(int j) noexcept {
       cam.frames.fetch_add(1, std::memory_order_relaxed);
       cam.last_frame_ns.store(now, std::memory_order_relaxed);
       cam.ok.store(true, std::memory_order_relaxed);
-      for (;;) {
+      for (bool armed = false;;) {
         if (cam.to_pipeline.Push(std::move(frame))) {
           ++outstanding;
+          arrived_.release();
           break;
         }
         if (!options_.lossless || stop_cameras_.load(std::memory_order_relaxed)) {
@@ -608,7 +613,13 @@ void CellRunner::CameraLoop(int j) noexcept {
           break;  // `frame` is released here
         }
         release_returned();
-        std::this_thread::sleep_for(std::chrono::microseconds(100));
+        if (!armed) {  // ask to be woken, then one more try before waiting
+          cam.wants_room.store(true);
+          armed = true;
+          continue;
+        }
+        (void)cam.taken.try_acquire_for(std::chrono::milliseconds(1));
+        armed = false;
       }
       continue;
     }
@@ -712,6 +723,8 @@ void CellRunner::PipelineLoop() noexcept {
     bool all_ended = true;
     for (const auto& cam : cameras_) all_ended = all_ended && cam->ended.load();
     bool got = false;
+    while (arrived_.try_acquire()) {  // the frames below are all looked at
+    }
     int64_t now = SteadyNs();
     for (size_t j = 0; j < cameras_.size(); ++j) {
       Camera& cam = *cameras_[j];
@@ -726,6 +739,9 @@ void CellRunner::PipelineLoop() noexcept {
         cam.arrival_ns[slot] = now;
         (void)sync.Add(sf, now);
         return_discarded();
+        if (cam.wants_room.load(std::memory_order_relaxed) && cam.wants_room.exchange(false)) {
+          cam.taken.release();
+        }
       }
     }
     now = SteadyNs();
@@ -747,7 +763,18 @@ void CellRunner::PipelineLoop() noexcept {
         break;
       }
     }
-    if (!got) std::this_thread::sleep_for(std::chrono::microseconds(200));
+    if (!got) {
+      // Nothing came: wait for a camera's next frame (or 1 ms: the sync's
+      // timeouts, the mailbox, Stop), unless one came since the rings were
+      // looked at.
+      bool can_take = false;
+      for (const auto& cam : cameras_) {
+        can_take =
+            can_take || (static_cast<int>(cam->free_slots.size()) > slots_per_camera_ - max_held_ &&
+                         !cam->to_pipeline.Empty());
+      }
+      if (!can_take) (void)arrived_.try_acquire_for(std::chrono::milliseconds(1));
+    }
   }
   // Every frame still held goes back to its camera thread.
   while (sync.Flush(&set_)) {

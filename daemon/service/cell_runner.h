@@ -43,6 +43,7 @@
 #include <memory>
 #include <mutex>
 #include <optional>
+#include <semaphore>
 #include <string>
 #include <thread>
 #include <vector>
@@ -186,6 +187,9 @@ class CellRunner {
   int max_held_ = 0;  // frames of one camera the pipeline thread may hold
 
   std::atomic<bool> stop_pipeline_{false}, stop_cameras_{false};
+  // Released by a camera thread for each frame it hands over: the pipeline
+  // thread waits on it when it has nothing to do.
+  std::counting_semaphore<> arrived_{0};
   std::atomic<bool> finished_{false};
   std::atomic<uint64_t> frame_sets_{0};
   std::atomic<int64_t> last_frame_set_ns_{0};
