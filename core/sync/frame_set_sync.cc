@@ -22,6 +22,13 @@ Status SyncOptions::Validate(int cameras) const {
   if (restart_after < 1) {
     return Error{"sync: restart_after must be at least 1, got " + std::to_string(restart_after)};
   }
+  if (absent_after < 0) {
+    return Error{"sync: absent_after must not be negative, got " + std::to_string(absent_after)};
+  }
+  if (absent_wait_ns < 0) {
+    return Error{"sync: absent_wait must not be negative, got " + std::to_string(absent_wait_ns) +
+                 " ns"};
+  }
   if (max_pending < 1 || max_pending > 64) {
     return Error{"sync: max_pending must be 1..64, got " + std::to_string(max_pending)};
   }
@@ -41,6 +48,8 @@ FrameSetSync::FrameSetSync(const SyncOptions& options, int cameras)
     : options_(options), cameras_(cameras) {
   if (options_.sequence_offset.empty()) options_.sequence_offset.assign(cameras, 0);
   consecutive_late_.assign(cameras, 0);
+  missed_.assign(cameras, 0);
+  absent_.assign(cameras, 0);
   stats_.clock_offset_ns.assign(cameras, 0.0);
   pending_.resize(options_.max_pending);
   for (Pending& p : pending_) {
@@ -76,6 +85,13 @@ int FrameSetSync::Oldest() const {
 bool FrameSetSync::Close(int p, FrameSet* out) {
   Pending& set = pending_[p];
   set.used = false;
+  for (int c = 0; c < cameras_; ++c) {
+    if (set.handle[c] >= 0 || absent_[c] || options_.absent_after == 0) continue;
+    if (++missed_[c] >= options_.absent_after) {
+      absent_[c] = 1;
+      ++stats_.absences;
+    }
+  }
   if (!emitted_any_ || set.key > last_key_) last_key_ = set.key;
   emitted_any_ = true;
   const bool complete = set.present == cameras_;
@@ -129,6 +145,9 @@ Status FrameSetSync::Add(const SyncFrame& f, int64_t now_ns) {
     Discard(f.handle);
     return Error{"sync: camera index " + std::to_string(f.camera) + " out of range"};
   }
+  // A frame, even a late one: the camera is alive, its sets wait for it.
+  missed_[f.camera] = 0;
+  absent_[f.camera] = 0;
   const bool by_sequence = options_.mode == SyncMode::kSequence;
   int64_t key = by_sequence ? static_cast<int64_t>(f.sequence) + options_.sequence_offset[f.camera]
                             : f.timestamp_ns;
@@ -228,14 +247,17 @@ bool FrameSetSync::Pop(int64_t now_ns, FrameSet* out) {
     const int oldest = Oldest();
     if (oldest < 0) return false;
     const Pending& set = pending_[oldest];
-    bool ready = set.present == cameras_ || now_ns - set.first_arrival_ns >= options_.max_wait_ns;
+    const int64_t waited = now_ns - set.first_arrival_ns;
+    bool ready = set.present == cameras_ || waited >= options_.max_wait_ns;
     if (!ready) {
       // Cameras deliver in order: a camera that has a frame in a newer set
       // will not deliver this one. When that holds for every missing camera
-      // the set is as complete as it will get.
+      // (or it is absent and the set has waited absent_wait for it) the set
+      // is as complete as it will get.
       ready = true;
+      const bool absent_waited = waited >= options_.absent_wait_ns;
       for (int c = 0; c < cameras_ && ready; ++c) {
-        if (set.handle[c] >= 0) continue;
+        if (set.handle[c] >= 0 || (absent_[c] && absent_waited)) continue;
         bool newer = false;
         for (const Pending& other : pending_) {
           if (other.used && other.key > set.key && other.handle[c] >= 0) newer = true;

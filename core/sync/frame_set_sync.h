@@ -18,13 +18,16 @@
 // newer set is complete or the wait is over: with `partial`, if at least
 // min_cameras are present (the missing cameras are marked absent, the
 // frame is flagged downstream); otherwise it is dropped. Sets leave in the
-// order of their instant; a frame for an instant at or before the last
-// set handed out is late, a second frame of a camera for a pending set is
-// a duplicate; both are discarded, as are the frames of dropped sets.
-// Discarded frames are given back through discarded() so that the caller,
-// who owns the frames, releases them. A set is pending in a fixed number
-// of slots (max_pending); when a frame needs a new slot and none is free,
-// the oldest pending set is closed early (partial or dropped).
+// order of their instant. A camera that has missed absent_after sets in a
+// row (not one frame of it in them) is absent: a set then waits at most
+// absent_wait_ns for it instead of max_wait_ns, so that a dead camera does
+// not delay every set; its next frame makes it present again (that frame
+// still joins its set if it comes within absent_wait_ns). A frame for an instant at or before the
+// last set handed out is late, a second frame of a camera for a pending set is a duplicate; both
+// are discarded, as are the frames of dropped sets. Discarded frames are given back through
+// discarded() so that the caller, who owns the frames, releases them. A set is pending in a fixed
+// number of slots (max_pending); when a frame needs a new slot and none is free, the oldest pending
+// set is closed early (partial or dropped).
 //
 // The frames themselves stay with the caller: the sync sees a handle per
 // frame (the caller's index of where it keeps the frame).
@@ -51,6 +54,8 @@ struct SyncOptions {
   int min_cameras = 2;               // 1..cameras: fewest frames in a partial set
   int max_pending = 8;               // 1..64 sets waiting for their frames
   int restart_after = 3;  // kSequence: consecutive late frames that mean a restart (>= 1)
+  int absent_after = 2;   // sets missed in a row that make a camera absent; 0: never
+  int64_t absent_wait_ns = 5'000'000;  // >= 0: how long a set waits for an absent camera
   // kSequence: added to each camera's sequence (empty: all 0).
   std::vector<int64_t> sequence_offset;
 
@@ -81,6 +86,7 @@ struct SyncStats {
   uint64_t duplicates = 0;  // a second frame of a camera for the same set
   uint64_t evicted = 0;     // sets closed early because every slot was taken
   uint64_t restarts = 0;    // kSequence: cameras whose counter restarted, re-aligned
+  uint64_t absences = 0;    // times a camera became absent (see the header)
   // Per camera: its capture clock's offset from the mean of the cameras
   // in the sets it was part of (ns; exponential average over the last
   // ~16 sets with two or more cameras), 0 until then. A camera whose
@@ -111,6 +117,7 @@ class FrameSetSync {
   void ClearDiscarded() { discarded_count_ = 0; }
 
   const SyncStats& stats() const { return stats_; }
+  bool absent(int camera) const { return absent_[camera] != 0; }
   int cameras() const { return cameras_; }
   // A FrameSet sized for this sync.
   FrameSet MakeFrameSet() const;
@@ -138,6 +145,8 @@ class FrameSetSync {
   bool emitted_any_ = false;
   int64_t last_key_ = 0;               // of the last set handed out or dropped
   std::vector<int> consecutive_late_;  // per camera
+  std::vector<int> missed_;            // per camera: sets closed in a row without it
+  std::vector<uint8_t> absent_;        // per camera
   int64_t newest_key_ = 0;             // the largest key seen
   std::vector<int> discarded_;
   int discarded_count_ = 0;

@@ -305,10 +305,14 @@ Result<std::unique_ptr<CellRunner>> CellRunner::Create(const config::CellConfig&
   sync.max_wait_ns = static_cast<int64_t>(cell.sync.max_wait_ms * 1e6);
   sync.partial = cell.sync.incomplete == "partial";
   sync.min_cameras = std::min<int>(cell.sync.min_cameras, static_cast<int>(cell.cameras.size()));
+  // A camera without a frame in two sets in a row: the next sets wait a
+  // quarter of max_wait for it (its first frame back still joins its set).
+  sync.absent_wait_ns = sync.max_wait_ns / 4;
   if (options.lossless) {
     // Replay: a set waits until each of its missing cameras has moved on
     // or ended, however long the pipeline takes (no wall-clock wait).
     sync.max_wait_ns = std::numeric_limits<int64_t>::max() / 4;
+    sync.absent_after = 0;
   }
   Result<FrameSetSync> s = FrameSetSync::Create(sync, static_cast<int>(cell.cameras.size()));
   if (!s.ok()) return Error{cell.source + ": " + s.error().message};

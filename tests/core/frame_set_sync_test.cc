@@ -294,12 +294,62 @@ TEST(FrameSetSync, AddAndPopAllocateNothing) {
   EXPECT_EQ(allocations.count(), 0);
 }
 
+// A camera that sends nothing for absent_after sets is absent: the next
+// sets wait absent_wait for it, not max_wait; its first frame back joins
+// its set and the sets wait for it fully again. With absent_after 0 (replay)
+// every set waits the whole max_wait.
+TEST(FrameSetSync, AbsentCameraIsNotWaitedForAndRejoinsWithItsNextFrame) {
+  for (int absent_after : {2, 0}) {
+    SyncOptions o;
+    o.max_wait_ns = 20 * kMs;
+    o.absent_after = absent_after;
+    o.absent_wait_ns = 5 * kMs;
+    FrameSetSync sync = Make(o, 3);
+    FrameSet set = sync.MakeFrameSet();
+    int handle = 0;
+    // Sets 0-4 at 100 ms intervals; camera 2 sends nothing in sets 0-2.
+    // Returns the time the set left at (-1: not by 20 ms).
+    auto play = [&](uint64_t k, bool camera2, int64_t camera2_at) -> int64_t {
+      const int64_t t0 = static_cast<int64_t>(k) * 100 * kMs;
+      EXPECT_TRUE(sync.Add({0, k, 0, handle++}, t0).ok());
+      EXPECT_TRUE(sync.Add({1, k, 0, handle++}, t0).ok());
+      for (int64_t t = t0; t <= t0 + 20 * kMs; t += kMs / 2) {
+        if (camera2 && t == t0 + camera2_at) {
+          EXPECT_TRUE(sync.Add({2, k, 0, handle++}, t).ok());
+        }
+        if (sync.Pop(t, &set)) {
+          EXPECT_EQ(set.sequence, k);
+          EXPECT_EQ(set.present, camera2 && t >= t0 + camera2_at ? 3 : 2) << k;
+          return t - t0;
+        }
+      }
+      return -1;
+    };
+    EXPECT_EQ(play(0, false, 0), 20 * kMs);
+    EXPECT_EQ(play(1, false, 0), 20 * kMs);
+    EXPECT_EQ(sync.absent(2), absent_after == 2);
+    EXPECT_EQ(sync.stats().absences, absent_after == 2 ? 1u : 0u);
+    EXPECT_EQ(play(2, false, 0), absent_after == 2 ? 5 * kMs : 20 * kMs);
+    // Back, 3 ms after the others: its frame is in the set, which leaves then.
+    EXPECT_EQ(play(3, true, 3 * kMs), 3 * kMs);
+    EXPECT_FALSE(sync.absent(2));
+    // Missing once: waited for the whole max_wait again.
+    EXPECT_EQ(play(4, false, 0), 20 * kMs);
+    EXPECT_EQ(sync.stats().partial, 4u);
+    EXPECT_EQ(sync.stats().complete, 1u);
+  }
+}
+
 TEST(FrameSetSync, InvalidOptionsAreNamed) {
   SyncOptions o;
   o.min_cameras = 5;
   auto sync = FrameSetSync::Create(o, 4);
   ASSERT_FALSE(sync.ok());
   EXPECT_EQ(sync.error().message, "sync: min_cameras must be 1..4, got 5");
+  o.min_cameras = 2;
+  o.absent_wait_ns = -1;
+  EXPECT_EQ(FrameSetSync::Create(o, 4).error().message,
+            "sync: absent_wait must not be negative, got -1 ns");
 }
 
 }  // namespace
