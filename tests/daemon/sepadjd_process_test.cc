@@ -260,7 +260,8 @@ TEST_F(SepadjdTest, MeasuresARecordingWatchdogOnlyWhileFramesFlow) {
 
 TEST_F(SepadjdTest, CameraThatStopsIsReportedLostOthersMeasureItComesBack) {
   // At 10 Hz, cam3 delivers nothing from frame set 10 to 39 (3 s), then
-  // frames again in step with the others.
+  // frames again in step with the others; after two sets without it the
+  // sets no longer wait the whole max_wait for it.
   const testing::Cell cell = testing::MakeCell();
   testing::RecordingOptions ro;
   ro.rate_hz = 10;
@@ -304,6 +305,16 @@ TEST_F(SepadjdTest, CameraThatStopsIsReportedLostOthersMeasureItComesBack) {
     ASSERT_EQ(j.at("sequence").get<uint64_t>(), k);
     const bool gap = k >= 10 && k < 40;
     EXPECT_EQ((j.at("flags").get<uint32_t>() & 0x1) != 0, gap) << "frame " << k;
+    // The first two sets without cam3 wait max_wait (100 ms) for it; then
+    // it is absent and the sets wait a quarter of that.
+    const double sync_us = j.at("solver").at("latency_us").at("sync").get<double>();
+    if (k == 10 || k == 11) {
+      EXPECT_GE(sync_us, 99'000) << "frame " << k;
+    }
+    if (k >= 12 && k < 40) {
+      EXPECT_LT(sync_us, 50'000) << "frame " << k;
+      EXPECT_GE(sync_us, 24'000) << "frame " << k;
+    }
     for (const nlohmann::json& t : j.at("targets")) {
       ++targets;
       measured += (t.at("flags").get<uint32_t>() & 0x1) ? 1 : 0;
