@@ -20,7 +20,10 @@
 // sigma0, each camera's clock offset against its sets' mean capture time,
 // and, when the recording has ground truth, the 3D error of every
 // measured target (RMS and max, and normalised by its reported standard
-// deviations). --json prints the summary as one JSON object instead.
+// deviations): the cell file's targets by id, new targets (correspondence
+// new_targets) by the nearest true target the cell file does not list,
+// with the ids that changed target and the new targets near none. --json prints the summary as one
+// JSON object instead.
 //
 // Exit codes: 0 done; 2 bad arguments, configuration or recording; 1 a
 // failure while running.
@@ -30,9 +33,11 @@
 #include <chrono>
 #include <cmath>
 #include <cstdio>
+#include <map>
 #include <memory>
 #include <mutex>
 #include <nlohmann/json.hpp>
+#include <set>
 #include <string>
 #include <thread>
 #include <vector>
@@ -247,26 +252,23 @@ int RunReplay(const ReplayArgs& args) {
   const output::OutputCounters c = queue.counters();
   j["write_failures"] = c.write_failures;
 
-  // Accuracy against the ground truth of a synthetic recording.
+  // Accuracy against the ground truth of a synthetic recording. Targets of
+  // the cell file by their id; new targets (ids the pipeline gave) by the
+  // nearest true target that the cell file does not list, if within 6
+  // reported standard deviations (3D), else counted as unmatched.
   Result<drivers::GroundTruth> truth = drivers::ReadGroundTruth(args.recording);
   if (truth.ok()) {
-    double sum_sq = 0, worst = 0, chi2 = 0;
-    int64_t points = 0, coordinates = 0, beyond3 = 0, unmatched_frames = 0;
-    for (const SummarySink::Frame& f : frames) {
-      const drivers::GroundTruthFrame* gt = truth->FindSequence(f.sequence);
-      if (gt == nullptr) {
-        ++unmatched_frames;
-        continue;
-      }
-      for (const SummarySink::Target& t : f.targets) {
-        const drivers::GroundTruthPoint* p = gt->Find(t.id);
-        if (p == nullptr) continue;
-        const Eigen::Vector3d e = t.xyz - p->xyz;
+    std::set<int64_t> cell_ids;
+    for (const CellTarget& t : service::TargetsFromCell(cell)) cell_ids.insert(t.id);
+    struct Score {
+      double sum_sq = 0, worst = 0, chi2 = 0;
+      int64_t points = 0, coordinates = 0, beyond3 = 0;
+      void Add(const Eigen::Vector3d& e, const Eigen::Matrix3d& covariance) {
         sum_sq += e.squaredNorm();
         worst = std::max(worst, e.norm());
         ++points;
         for (int a = 0; a < 3; ++a) {
-          const double sigma = std::sqrt(t.covariance(a, a));
+          const double sigma = std::sqrt(covariance(a, a));
           if (!(sigma > 0)) continue;
           const double z = e[a] / sigma;
           chi2 += z * z;
@@ -274,14 +276,64 @@ int RunReplay(const ReplayArgs& args) {
           ++coordinates;
         }
       }
+      nlohmann::json Json() const {
+        return {{"points", points},
+                {"rms_3d", points > 0 ? std::sqrt(sum_sq / points) : 0.0},
+                {"max_3d", worst},
+                {"normalised_rms", coordinates > 0 ? std::sqrt(chi2 / coordinates) : 0.0},
+                {"beyond_3_sigma", beyond3},
+                {"coordinates", coordinates}};
+      }
+    };
+    Score known, found;
+    int64_t unmatched_frames = 0, unmatched_new = 0, id_changes = 0;
+    std::map<int64_t, int64_t> truth_of_new;  // new id -> the true target it was first
+    std::set<int64_t> true_targets_found;
+    for (const SummarySink::Frame& f : frames) {
+      const drivers::GroundTruthFrame* gt = truth->FindSequence(f.sequence);
+      if (gt == nullptr) {
+        ++unmatched_frames;
+        continue;
+      }
+      for (const SummarySink::Target& t : f.targets) {
+        if (cell_ids.count(t.id) != 0) {
+          if (const drivers::GroundTruthPoint* p = gt->Find(t.id))
+            known.Add(t.xyz - p->xyz, t.covariance);
+          continue;
+        }
+        const drivers::GroundTruthPoint* nearest = nullptr;
+        for (const drivers::GroundTruthPoint& p : gt->points) {
+          if (cell_ids.count(p.id) != 0) continue;
+          if (nearest == nullptr || (p.xyz - t.xyz).norm() < (nearest->xyz - t.xyz).norm()) {
+            nearest = &p;
+          }
+        }
+        const double gate = 6 * std::sqrt(t.covariance.trace());
+        if (nearest == nullptr || !((nearest->xyz - t.xyz).norm() <= gate)) {
+          ++unmatched_new;
+          continue;
+        }
+        found.Add(t.xyz - nearest->xyz, t.covariance);
+        true_targets_found.insert(nearest->id);
+        auto [it, first] = truth_of_new.emplace(t.id, nearest->id);
+        if (!first && it->second != nearest->id) {
+          ++id_changes;
+          it->second = nearest->id;
+        }
+      }
     }
-    j["truth"] = {{"points", points},
-                  {"rms_3d", points > 0 ? std::sqrt(sum_sq / points) : 0.0},
-                  {"max_3d", worst},
-                  {"normalised_rms", coordinates > 0 ? std::sqrt(chi2 / coordinates) : 0.0},
-                  {"beyond_3_sigma", beyond3},
-                  {"coordinates", coordinates},
-                  {"frames_without_truth", unmatched_frames}};
+    int64_t not_in_cell = 0;
+    for (const drivers::GroundTruthTarget& t : truth->targets)
+      not_in_cell += cell_ids.count(t.id) == 0;
+    j["truth"] = known.Json();
+    j["truth"]["frames_without_truth"] = unmatched_frames;
+    nlohmann::json n = found.Json();
+    n["ids"] = truth_of_new.size();
+    n["true_targets"] = true_targets_found.size();
+    n["true_targets_not_in_cell"] = not_in_cell;
+    n["unmatched"] = unmatched_new;
+    n["id_changes"] = id_changes;
+    j["truth"]["new_targets"] = n;
   }
 
   if (args.json) {
@@ -317,6 +369,20 @@ int RunReplay(const ReplayArgs& args) {
           t["max_3d"].get<double>(), t["normalised_rms"].get<double>(),
           static_cast<long long>(t["beyond_3_sigma"].get<int64_t>()),
           static_cast<long long>(t["coordinates"].get<int64_t>()));
+      const nlohmann::json& n = t["new_targets"];
+      if (n["points"].get<int64_t>() > 0 || n["unmatched"].get<int64_t>() > 0) {
+        std::printf(
+            "  new targets (not in the cell file): %lld ids on %lld of %lld true targets, %lld "
+            "measured points, 3D error RMS %.4f, max %.4f;\n  error / reported sigma: RMS %.2f; "
+            "%lld not near a true target, %lld id changes\n",
+            static_cast<long long>(n["ids"].get<int64_t>()),
+            static_cast<long long>(n["true_targets"].get<int64_t>()),
+            static_cast<long long>(n["true_targets_not_in_cell"].get<int64_t>()),
+            static_cast<long long>(n["points"].get<int64_t>()), n["rms_3d"].get<double>(),
+            n["max_3d"].get<double>(), n["normalised_rms"].get<double>(),
+            static_cast<long long>(n["unmatched"].get<int64_t>()),
+            static_cast<long long>(n["id_changes"].get<int64_t>()));
+      }
     } else {
       std::printf("  no ground truth in this recording: accuracy not scored\n");
     }

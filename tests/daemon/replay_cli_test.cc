@@ -4,6 +4,7 @@
 // not fit the cell.
 #include <gtest/gtest.h>
 
+#include <cstdio>
 #include <filesystem>
 #include <fstream>
 #include <nlohmann/json.hpp>
@@ -96,6 +97,58 @@ TEST_F(ReplayCliTest, ProcessesEveryFrameSetAndSummarises) {
               nlohmann::json::parse(lines[k]).at("targets"))
         << "frame set " << k;
   }
+}
+
+// The demo cell rendered with its ground truth (sepadj simulate), replayed
+// by a cell file that lists only half of the part's targets and finds the
+// others as new targets: the summary scores both against the truth, the
+// listed ones by id, the new ones by the nearest unlisted true target.
+TEST_F(ReplayCliTest, ScoresListedAndNewTargetsAgainstTheGroundTruth) {
+  const std::string demo = std::string(SEPADJ_SOURCE_DIR) + "/config/demo.yaml";
+  const fs::path rec = dir_ / "rec";
+  ChildProcess sim(
+      {SEPADJ_CLI, "simulate", "--config", demo, "--recording", rec.string(), "--frames", "20"});
+  const std::string sim_out = sim.ReadAll();
+  ASSERT_EQ(sim.Wait(), 0) << sim_out;
+  // Part targets 13-24 left out of the cell file; new targets on.
+  std::string yaml;
+  int left_out = 0;
+  for (const std::string& line : SplitLines(ReadFile(demo))) {
+    int id = 0;
+    if (std::sscanf(line.c_str(), "    - {id: %d,", &id) == 1 && id >= 13 && id <= 24) {
+      ++left_out;
+      continue;
+    }
+    const size_t profile = line.find("cyclonedds-loopback.xml");  // relative to config/
+    yaml += (profile == std::string::npos ? line
+                                          : line.substr(0, profile) + SEPADJ_SOURCE_DIR +
+                                                "/config/" + line.substr(profile)) +
+            "\n";
+  }
+  ASSERT_EQ(left_out, 12);
+  yaml += "correspondence: {new_targets: 32}\n";
+  const fs::path config = dir_ / "cell.yaml";
+  std::ofstream(config) << yaml;
+  ChildProcess replay({SEPADJ_CLI, "replay", rec.string(), "--config", config.string(), "--json"});
+  const std::string out = replay.ReadAll();
+  ASSERT_EQ(replay.Wait(), 0) << out;
+  const nlohmann::json truth = nlohmann::json::parse(out).at("truth");
+  // The listed part targets (12; the control is fixed, not measured), in
+  // all 20 frame sets.
+  EXPECT_EQ(truth.at("points").get<int>(), 20 * 12) << truth.dump();
+  EXPECT_LT(truth.at("rms_3d").get<double>(), 0.05);  // mm
+  EXPECT_GT(truth.at("normalised_rms").get<double>(), 0.6);
+  EXPECT_LT(truth.at("normalised_rms").get<double>(), 1.6);
+  // The 12 left out: one id each, kept; measured from the second set on.
+  const nlohmann::json& found = truth.at("new_targets");
+  EXPECT_EQ(found.at("true_targets_not_in_cell").get<int>(), 12);
+  EXPECT_EQ(found.at("true_targets").get<int>(), 12);
+  EXPECT_EQ(found.at("ids").get<int>(), 12);
+  EXPECT_EQ(found.at("id_changes").get<int>(), 0);
+  EXPECT_EQ(found.at("unmatched").get<int>(), 0);
+  EXPECT_GE(found.at("points").get<int>(), 12 * 18) << found.dump();
+  EXPECT_LT(found.at("rms_3d").get<double>(), 0.05);
+  EXPECT_LT(found.at("normalised_rms").get<double>(), 1.6);
 }
 
 TEST_F(ReplayCliTest, RecordingWithoutTheCellsCameraIsRefused) {
