@@ -9,6 +9,7 @@
 #include <string>
 
 #include "core/camera/camera_model.h"
+#include "core/common/thread_role.h"
 
 namespace sepadj {
 namespace {
@@ -173,6 +174,7 @@ MeasurementPipeline::~MeasurementPipeline() {
 }
 
 void MeasurementPipeline::ResectionLoop() noexcept {
+  EnterThreadRole(ThreadRole::kBackground, "resection");
   for (;;) {
     job_ready_->acquire();
     if (stop_.load()) return;
@@ -268,7 +270,9 @@ void MeasurementPipeline::DetectCamera(int j) noexcept {
   camera_ok_[j] = detect_status_[j].ok() ? 1 : 0;
 }
 
-void MeasurementPipeline::WorkerLoop(int /*worker*/) noexcept {
+void MeasurementPipeline::WorkerLoop(int worker) noexcept {
+  const std::string name = "detect" + std::to_string(worker + 1);
+  EnterThreadRole(ThreadRole::kPipeline, name.c_str());
   for (;;) {
     work_->acquire();
     if (stop_.load()) return;

@@ -2,6 +2,8 @@
 
 #include <chrono>
 
+#include "core/common/thread_role.h"
+
 namespace sepadj::output {
 
 OutputQueue::OutputQueue(const OutputQueueOptions& options, std::vector<FrameSink*> sinks)
@@ -46,6 +48,7 @@ void OutputQueue::PostStatus(const StatusOutput& status) {
 }
 
 void OutputQueue::Run() {
+  EnterThreadRole(ThreadRole::kOutput, "output");
   StatusOutput status;  // the consumer's copy, written without the lock
   for (;;) {
     work_.acquire();

@@ -32,8 +32,16 @@
 // Signals are blocked in every thread and taken synchronously by the main
 // loop (sigtimedwait), so no work happens in a signal handler.
 //
+// Started under a real-time policy (systemd: CPUSchedulingPolicy=fifo and
+// CPUSchedulingPriority=P, see systemd/sepadj.service), the camera threads
+// run at P, the output thread at P - 1, the pipeline's at P - 2, and this
+// thread (and re-orientation) at normal priority once the cameras stream
+// (core/common/thread_role.h). Cyclone DDS's own threads inherit P.
+//
 // Exit codes: 0 success; 2 invalid configuration or arguments; 1 other
 // failures (DDS, results file, no frame source).
+#include <pthread.h>
+#include <sched.h>
 #include <signal.h>
 #include <spdlog/sinks/stdout_color_sinks.h>
 #include <spdlog/spdlog.h>
@@ -48,6 +56,7 @@
 #include <thread>
 #include <vector>
 
+#include "core/common/thread_role.h"
 #include "daemon/config/cell_config.h"
 #include "daemon/output/cell_sinks.h"
 #include "daemon/output/output_queue.h"
@@ -128,6 +137,17 @@ int Run(const Args& args) {
   config::CellConfig cell = std::move(loaded.value());
   SetLogLevel(cell.logging.level);
   service::Notifier notifier;
+  // Started real-time (the unit's CPUSchedulingPolicy): the threads made
+  // below take their roles' priorities under it (core/common/thread_role.h).
+  if (CaptureSchedulingPlan()) {
+    sched_param param{};
+    int policy = 0;
+    (void)pthread_getschedparam(pthread_self(), &policy, &param);
+    const int p = param.sched_priority;
+    spdlog::info("sepadjd: real-time {} priority {}: cameras {}, output {}, pipeline {}",
+                 policy == SCHED_FIFO ? "fifo" : "rr", p, p, std::max(1, p - 1),
+                 std::max(1, p - 2));
+  }
 
   // The frame producer: the cell's cameras, or the network-file bridge.
   std::unique_ptr<service::NetworkFramePipeline> bridge;
@@ -202,6 +222,8 @@ int Run(const Args& args) {
       queue.Stop();
       return 1;
     }
+    // This thread: status, watchdog, reloads (which allocate and log).
+    EnterThreadRole(ThreadRole::kBackground, nullptr);
   }
 
   const uint64_t watchdog_us = service::Notifier::WatchdogIntervalUs();

@@ -8,6 +8,7 @@
 #include <cmath>
 #include <limits>
 
+#include "core/common/thread_role.h"
 #include "daemon/config/scene_from_cell.h"
 #include "daemon/config/synthetic_cell.h"
 #include "daemon/service/network_frame_pipeline.h"
@@ -507,6 +508,7 @@ bool CellRunner::ReplaceSource(Camera& cam, int j, CellSource next, bool fallbac
 
 void CellRunner::CameraLoop(int j) noexcept {
   Camera& cam = *cameras_[j];
+  EnterThreadRole(ThreadRole::kCamera, cam.id.c_str());
   if (options_.lossless && cam.spec.recorded_time) {
     // Replay: the recording is read (and CRC-checked) as fast as the
     // pipeline takes it; this thread yields the cores to the measurement
@@ -701,6 +703,7 @@ void CellRunner::ProcessSet(const FrameSet& set, int64_t now_ns) noexcept {
 }
 
 void CellRunner::PipelineLoop() noexcept {
+  EnterThreadRole(ThreadRole::kPipeline, "pipeline");
   FrameSetSync& sync = *sync_;
   drivers::Frame frame;
   auto return_discarded = [&] {

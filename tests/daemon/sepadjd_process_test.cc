@@ -8,12 +8,16 @@
 // watchdog silent while the frames stop, exit 0 when the recording ends.
 #include <gtest/gtest.h>
 #include <poll.h>
+#include <sched.h>
+#include <signal.h>
 #include <sys/socket.h>
 #include <sys/un.h>
 
 #include <chrono>
+#include <cstdlib>
 #include <filesystem>
 #include <fstream>
+#include <iterator>
 #include <map>
 #include <nlohmann/json.hpp>
 #include <optional>
@@ -256,6 +260,62 @@ TEST_F(SepadjdTest, MeasuresARecordingWatchdogOnlyWhileFramesFlow) {
       EXPECT_LT(e.norm(), 0.05) << "frame " << k << " target " << t;
     }
   }
+}
+
+// Started under SCHED_FIFO as systemd's CPUSchedulingPolicy=fifo would
+// (chrt), the threads take their roles' priorities: cameras at the base,
+// output one below, the pipeline two below, the main thread back at
+// SCHED_OTHER. Skipped where real-time scheduling is not permitted.
+TEST_F(SepadjdTest, RealTimePrioritiesByThreadRole) {
+  if (std::system("chrt -f 20 true > /dev/null 2>&1") != 0) {
+    GTEST_SKIP() << "SCHED_FIFO not permitted here (chrt -f 20 failed)";
+  }
+  const testing::Cell cell = testing::MakeCell();
+  testing::RecordingOptions ro;
+  ro.rate_hz = 20;
+  const testing::CellRecording rec =
+      testing::WriteCellRecording(cell, 60, (dir_ / "rec").string(), ro);
+  const fs::path config = dir_ / "cell.yaml";
+  std::ofstream(config) << testing::CellYaml(
+      cell, rec.directory, "recorded", 0.01, nullptr,
+      std::string(kRecordingSolver) + "outputs:\n  dds: {enabled: false}\n");
+  NotifySocket notify(dir_ / "notify");
+  ASSERT_TRUE(notify.bound());
+  const auto process = StartUnderNotify(
+      {"/usr/bin/chrt", "-f", "20", SEPADJD, "--config", config.string()}, dir_ / "notify");
+  ChildProcess& daemon = *process;
+  ASSERT_GT(daemon.pid(), 0);
+  ASSERT_TRUE(notify.WaitFor("READY=1"));
+  // name -> (policy, rt_priority) of every thread, from /proc.
+  std::map<std::string, std::pair<int, int>> threads;
+  const fs::path tasks = fs::path("/proc") / std::to_string(daemon.pid()) / "task";
+  for (const fs::directory_entry& task : fs::directory_iterator(tasks)) {
+    std::string name = ReadFile(task.path() / "comm");
+    while (!name.empty() && name.back() == '\n') name.pop_back();
+    const std::string stat = ReadFile(task.path() / "stat");
+    std::istringstream fields(stat.substr(stat.rfind(')') + 2));
+    std::vector<std::string> f{std::istream_iterator<std::string>(fields), {}};
+    ASSERT_GT(f.size(), 38u) << stat;
+    // Fields 40 (rt_priority) and 41 (policy) of proc(5); f[0] is field 3.
+    threads[name] = {std::stoi(f[38]), std::stoi(f[37])};
+  }
+  const std::pair<int, int> fifo20{SCHED_FIFO, 20}, fifo19{SCHED_FIFO, 19}, fifo18{SCHED_FIFO, 18},
+      other{SCHED_OTHER, 0};
+  for (const char* cam : {"sepadj-cam0", "sepadj-cam1", "sepadj-cam2", "sepadj-cam3"}) {
+    ASSERT_EQ(threads.count(cam), 1u) << cam;
+    EXPECT_EQ(threads[cam], fifo20) << cam;
+  }
+  EXPECT_EQ(threads["sepadj-output"], fifo19);
+  EXPECT_EQ(threads["sepadj-pipeline"], fifo18);
+  EXPECT_EQ(threads["sepadj-detect1"], fifo18);
+  EXPECT_EQ(threads["sepadjd"], other);  // the main thread
+  ::kill(daemon.pid(), SIGTERM);
+  EXPECT_TRUE(notify.WaitFor("STOPPING=1"));
+  const std::string log = daemon.ReadAll();
+  EXPECT_EQ(daemon.Wait(), 0) << log;
+  EXPECT_NE(log.find("real-time fifo priority 20: cameras 20, output 19, pipeline 18"),
+            std::string::npos)
+      << log;
 }
 
 TEST_F(SepadjdTest, CameraThatStopsIsReportedLostOthersMeasureItComesBack) {
