@@ -39,6 +39,8 @@
 //
 //   build/release/bench/end_to_end_benchmark --benchmark_repetitions=3
 //       --benchmark_report_aggregates_only=true
+// and as sepadjd runs under the unit's real-time drop-in:
+//   chrt -f 20 build/release/bench/end_to_end_benchmark ...
 #include <benchmark/benchmark.h>
 #include <unistd.h>
 
@@ -51,6 +53,7 @@
 #include <thread>
 #include <vector>
 
+#include "core/common/thread_role.h"
 #include "daemon/config/cell_config.h"
 #include "daemon/dds/cyclone_profile.h"
 #include "daemon/dds/dds_subscriber.h"
@@ -342,6 +345,9 @@ BENCHMARK(BM_EndToEnd)
 }  // namespace sepadj
 
 int main(int argc, char** argv) {
+  // Under `chrt -f P`: the runner's threads take sepadjd's real-time roles
+  // (core/common/thread_role.h); the subscriber (this thread) stays at P.
+  sepadj::CaptureSchedulingPlan();
   benchmark::Initialize(&argc, argv);
   if (benchmark::ReportUnrecognizedArguments(argc, argv)) return 1;
   benchmark::RunSpecifiedBenchmarks();

@@ -1,5 +1,6 @@
 #include "daemon/service/cell_runner.h"
 
+#include <sched.h>
 #include <spdlog/spdlog.h>
 #include <sys/resource.h>
 #include <unistd.h>
@@ -695,6 +696,12 @@ void CellRunner::ProcessSet(const FrameSet& set, int64_t now_ns) noexcept {
   const float sync_us = static_cast<float>((now_ns - first_arrival) / 1e3);
   const output::FrameOutput& out = pipeline_->Process(images_, set.sequence, capture, sync_us);
   if (on_frame_) on_frame_(out);
+  // The output thread, just woken by the hand-over, runs before this
+  // thread starts the next set (when the cores are busy, as in a replay at
+  // full speed, it would otherwise wait for a time slice: p99 from the set
+  // to the DDS sample 4.4-5.5 ms -> 3.0 ms at normal priority here; under
+  // the real-time roles it pre-empts anyway). One system call per set.
+  sched_yield();
   frame_sets_.fetch_add(1, std::memory_order_relaxed);
   last_frame_set_ns_.store(SteadyNs(), std::memory_order_relaxed);
   for (size_t j = 0; j < cameras_.size(); ++j) {
