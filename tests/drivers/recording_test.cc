@@ -111,6 +111,42 @@ void ExpectContent(const Frame& f) {
   EXPECT_EQ(wrong, 0) << f.camera_id << " sequence " << f.sequence;
 }
 
+// Heap allocations while 50 frames play (each released at once).
+long AllocationsOver50Frames(FrameSource& player) {
+  test_support::AllocationScope scope;
+  for (int i = 0; i < 50; ++i) {
+    FrameResult r = player.Next(DeadlineIn(seconds(5)));
+    EXPECT_TRUE(r.ok()) << r.message();
+  }
+  return scope.count();
+}
+
+// cam8's frame 1 cut off in its pixels, one byte of frame 3's flipped.
+void DamageFrames1And3(const fs::path& dir) {
+  fs::resize_file(dir / "cam8" / "frame_00000001.pgm", 200);
+  std::fstream f(dir / "cam8" / "frame_00000003.pgm",
+                 std::ios::binary | std::ios::in | std::ios::out);
+  f.seekp(-5, std::ios::end);
+  f.put('\x7f');
+}
+
+// Plays to the end: the sequences played (their content checked) and the
+// messages of the damaged frames.
+void PlayToEnd(FrameSource& player, std::vector<uint64_t>* played,
+               std::vector<std::string>* errors) {
+  for (;;) {
+    FrameResult r = player.Next(DeadlineIn(seconds(5)));
+    if (r.ok()) {
+      played->push_back(r.frame().sequence);
+      ExpectContent(r.frame());
+      continue;
+    }
+    if (r.kind() == SourceErrorKind::kEndOfStream) return;
+    ASSERT_EQ(r.kind(), SourceErrorKind::kCorruptFrame) << r.message();
+    errors->push_back(r.message());
+  }
+}
+
 TEST(PlayerAddress, OptionsAndTheirErrors) {
   Result<PlayerOptions> o =
       ParsePlayerAddress("/rec?camera=c1&pace=recorded&loop&speed=2&start_s=1.5");
@@ -245,28 +281,12 @@ TEST(Player, RecordedPaceWaitsForEachFrameAndTimesOutBeforeIt) {
 TEST(Player, TruncatedAndCorruptFramesAreNamedAndTheRestPlays) {
   const fs::path dir = TempDir("damage");
   WriteRecording(dir, 5);
-  fs::resize_file(dir / "cam8" / "frame_00000001.pgm", 200);  // truncated in the pixels
-  {
-    std::fstream f(dir / "cam8" / "frame_00000003.pgm",
-                   std::ios::binary | std::ios::in | std::ios::out);
-    f.seekp(-5, std::ios::end);
-    f.put('\x7f');  // one flipped byte in the pixels
-  }
+  DamageFrames1And3(dir);
   auto player = OpenPlayer(dir.string() + "?camera=cam8");
   ASSERT_NE(player, nullptr);
   std::vector<std::string> errors;
   std::vector<uint64_t> played;
-  for (;;) {
-    FrameResult r = player->Next(DeadlineIn(seconds(5)));
-    if (r.ok()) {
-      played.push_back(r.frame().sequence);
-      ExpectContent(r.frame());
-      continue;
-    }
-    if (r.kind() == SourceErrorKind::kEndOfStream) break;
-    ASSERT_EQ(r.kind(), SourceErrorKind::kCorruptFrame) << r.message();
-    errors.push_back(r.message());
-  }
+  PlayToEnd(*player, &played, &errors);
   EXPECT_EQ(played, (std::vector<uint64_t>{100, 102, 105}));
   ASSERT_EQ(errors.size(), 2u);
   EXPECT_NE(errors[0].find("cam8/frame_00000001.pgm"), std::string::npos) << errors[0];
@@ -344,12 +364,7 @@ TEST(Player, SteadyPlaybackAllocatesNothing) {
   auto player = OpenPlayer(dir.string() + "?loop=1");
   ASSERT_NE(player, nullptr);
   { FrameResult warm = player->Next(DeadlineIn(seconds(5))); }
-  test_support::AllocationScope scope;
-  for (int i = 0; i < 50; ++i) {
-    FrameResult r = player->Next(DeadlineIn(seconds(5)));
-    ASSERT_TRUE(r.ok());
-  }
-  EXPECT_EQ(scope.count(), 0);
+  EXPECT_EQ(AllocationsOver50Frames(*player), 0);
   fs::remove_all(dir);
 }
 
@@ -396,12 +411,7 @@ TEST(Player, PreloadLendsTheSameFramesFromMemory) {
   held.pop_back();
   EXPECT_TRUE(preloaded->Next(DeadlineIn(seconds(5))).ok());
   held.clear();
-  test_support::AllocationScope scope;
-  for (int i = 0; i < 50; ++i) {
-    FrameResult r = preloaded->Next(DeadlineIn(seconds(5)));
-    ASSERT_TRUE(r.ok());
-  }
-  EXPECT_EQ(scope.count(), 0);
+  EXPECT_EQ(AllocationsOver50Frames(*preloaded), 0);
   fs::remove_all(dir);
 }
 
@@ -410,13 +420,7 @@ TEST(Player, PreloadLendsTheSameFramesFromMemory) {
 TEST(Player, PreloadReportsDamagedFramesInTheirTurnAndRefusesAPassTooLarge) {
   const fs::path dir = TempDir("preload_damage");
   WriteRecording(dir, 5);
-  fs::resize_file(dir / "cam8" / "frame_00000001.pgm", 200);
-  {
-    std::fstream f(dir / "cam8" / "frame_00000003.pgm",
-                   std::ios::binary | std::ios::in | std::ios::out);
-    f.seekp(-5, std::ios::end);
-    f.put('\x7f');
-  }
+  DamageFrames1And3(dir);
   auto source = CreateSource("player:" + dir.string() + "?camera=cam8&preload=1");
   ASSERT_TRUE(source.ok());
   ASSERT_TRUE((*source)->Open().ok());
@@ -427,17 +431,7 @@ TEST(Player, PreloadReportsDamagedFramesInTheirTurnAndRefusesAPassTooLarge) {
   ASSERT_TRUE((*source)->Start().ok());
   std::vector<std::string> errors;
   std::vector<uint64_t> played;
-  for (;;) {
-    FrameResult r = (*source)->Next(DeadlineIn(seconds(5)));
-    if (r.ok()) {
-      played.push_back(r.frame().sequence);
-      ExpectContent(r.frame());
-      continue;
-    }
-    if (r.kind() == SourceErrorKind::kEndOfStream) break;
-    ASSERT_EQ(r.kind(), SourceErrorKind::kCorruptFrame) << r.message();
-    errors.push_back(r.message());
-  }
+  PlayToEnd(**source, &played, &errors);
   EXPECT_EQ(played, (std::vector<uint64_t>{100, 102, 105}));
   ASSERT_EQ(errors.size(), 2u);
   EXPECT_NE(errors[0].find("frame 1, sequence 101"), std::string::npos) << errors[0];
