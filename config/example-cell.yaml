@@ -101,7 +101,8 @@ solver:
 
 sync:
   mode: sequence                     # sequence (trigger counter) | timestamp
-  max_wait_ms: 20                    # > 0
+  max_wait_ms: 20                    # > 0: how long a set waits for a missing camera
+                                     # (a camera absent from two sets in a row: a quarter)
   incomplete: partial                # drop | partial
   min_cameras: 3                     # 2..number of cameras
 
