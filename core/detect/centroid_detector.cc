@@ -15,7 +15,7 @@
 namespace sepadj {
 namespace {
 
-constexpr int kBlock = 64;  // pixels skipped at once when their maximum is below the threshold
+constexpr int kBlock = 64;           // pixels of one bit mask in the scan
 constexpr int kHistogramBins = 256;  // of a tile's background samples, above their minimum
 
 std::string Num(double x) {
@@ -24,70 +24,66 @@ std::string Num(double x) {
   return buffer;
 }
 
-// Whether any of n pixels is above t; written so that GCC vectorises it
-// (no early exit), with an AVX2 path for full 8-bit blocks.
+// The scan compares each pixel with a threshold row (the tile thresholds of
+// the current row of tiles, one per pixel): no per-tile bookkeeping in the
+// inner loop, and tiles do not cut runs.
+//
+// Bit i of the result: p[i] > t[i], for 64 pixels.
 template <class Pixel>
-inline bool AnyAbove(const Pixel* p, int n, int t) {
-  Pixel m = 0;
-  for (int i = 0; i < n; ++i) m = p[i] > m ? p[i] : m;
-  return m > t;
-}
+inline uint64_t AboveMask(const Pixel* p, const Pixel* t) {
 #if defined(__AVX2__)
-// Bit i set when p[i] > t, for a block of 64 pixels and 0 <= t < 255.
-inline uint64_t AboveMask(const uint8_t* p, int t) {
-  const __m256i threshold = _mm256_set1_epi8(static_cast<char>(t));
-  const __m256i a = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(p));
-  const __m256i b = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(p + 32));
-  const uint32_t low = ~static_cast<uint32_t>(
-      _mm256_movemask_epi8(_mm256_cmpeq_epi8(_mm256_max_epu8(a, threshold), threshold)));
-  const uint32_t high = ~static_cast<uint32_t>(
-      _mm256_movemask_epi8(_mm256_cmpeq_epi8(_mm256_max_epu8(b, threshold), threshold)));
-  return static_cast<uint64_t>(low) | (static_cast<uint64_t>(high) << 32);
-}
-template <>
-inline bool AnyAbove<uint8_t>(const uint8_t* p, int n, int t) {
-  if (n != kBlock || t >= 255) {
-    uint8_t m = 0;
-    for (int i = 0; i < n; ++i) m = p[i] > m ? p[i] : m;
-    return m > t;
+  auto load = [](const Pixel* q) {
+    return _mm256_loadu_si256(reinterpret_cast<const __m256i*>(q));
+  };
+  const __m256i zero = _mm256_setzero_si256();
+  if constexpr (sizeof(Pixel) == 1) {
+    // p > t <=> the saturating difference p - t is not 0.
+    const __m256i a = _mm256_subs_epu8(load(p), load(t));
+    const __m256i b = _mm256_subs_epu8(load(p + 32), load(t + 32));
+    const uint32_t low = ~static_cast<uint32_t>(_mm256_movemask_epi8(_mm256_cmpeq_epi8(a, zero)));
+    const uint32_t high = ~static_cast<uint32_t>(_mm256_movemask_epi8(_mm256_cmpeq_epi8(b, zero)));
+    return static_cast<uint64_t>(low) | (static_cast<uint64_t>(high) << 32);
+  } else {
+    auto half = [&](const Pixel* q, const Pixel* r) {  // 32 pixels
+      const __m256i a = _mm256_cmpeq_epi16(_mm256_subs_epu16(load(q), load(r)), zero);
+      const __m256i b = _mm256_cmpeq_epi16(_mm256_subs_epu16(load(q + 16), load(r + 16)), zero);
+      // Words to bytes (in-lane pack), then the 64-bit quarters back in order.
+      const __m256i packed = _mm256_permute4x64_epi64(_mm256_packs_epi16(a, b), 0xD8);
+      return ~static_cast<uint32_t>(_mm256_movemask_epi8(packed));
+    };
+    return static_cast<uint64_t>(half(p, t)) | (static_cast<uint64_t>(half(p + 32, t + 32)) << 32);
   }
-  const __m256i a = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(p));
-  const __m256i b = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(p + 32));
-  const __m256i threshold = _mm256_set1_epi8(static_cast<char>(t < 0 ? 0 : t));
-  const __m256i m = _mm256_max_epu8(_mm256_max_epu8(a, b), threshold);
-  // max(x, t) == t for every byte <=> no byte above t.
-  return _mm256_movemask_epi8(_mm256_cmpeq_epi8(m, threshold)) != -1 || t < 0;
-}
+#else
+  uint64_t mask = 0;
+  for (int i = 0; i < 64; ++i) mask |= static_cast<uint64_t>(p[i] > t[i]) << i;
+  return mask;
 #endif
+}
 
-// Whether any of n pixels is above t, for long dark spans: one running
-// maximum (GCC vectorises it; AVX2 by hand for 8 bits, 64 at a time).
-constexpr int kSpanTiles = 4;
+// Whether any of 256 pixels is above its threshold (dark spans skipped at
+// once).
 template <class Pixel>
-inline bool AnyAboveSpan(const Pixel* p, int n, int t) {
-  if (t < 0) return n > 0;
-  if (t >= std::numeric_limits<Pixel>::max()) return false;
+inline bool AnyAbove256(const Pixel* p, const Pixel* t) {
 #if defined(__AVX2__)
-  if constexpr (std::is_same_v<Pixel, uint8_t>) {
-    __m256i m = _mm256_setzero_si256();
-    int i = 0;
-    for (; i + 64 <= n; i += 64) {
-      m = _mm256_max_epu8(m, _mm256_loadu_si256(reinterpret_cast<const __m256i*>(p + i)));
-      m = _mm256_max_epu8(m, _mm256_loadu_si256(reinterpret_cast<const __m256i*>(p + i + 32)));
-    }
-    const __m256i threshold = _mm256_set1_epi8(static_cast<char>(t));
-    const bool above =
-        _mm256_movemask_epi8(_mm256_cmpeq_epi8(_mm256_max_epu8(m, threshold), threshold)) != -1;
-    if (above) return true;
-    for (; i < n; ++i) {
-      if (p[i] > t) return true;
-    }
-    return false;
+  auto load = [](const Pixel* q) {
+    return _mm256_loadu_si256(reinterpret_cast<const __m256i*>(q));
+  };
+  constexpr int kLanes = 32 / sizeof(Pixel);
+  __m256i any = _mm256_setzero_si256();
+  for (int i = 0; i < 256; i += 2 * kLanes) {
+    const __m256i a = sizeof(Pixel) == 1 ? _mm256_subs_epu8(load(p + i), load(t + i))
+                                         : _mm256_subs_epu16(load(p + i), load(t + i));
+    const __m256i b = sizeof(Pixel) == 1
+                          ? _mm256_subs_epu8(load(p + i + kLanes), load(t + i + kLanes))
+                          : _mm256_subs_epu16(load(p + i + kLanes), load(t + i + kLanes));
+    any = _mm256_or_si256(any, _mm256_or_si256(a, b));
   }
+  return !_mm256_testz_si256(any, any);
+#else
+  bool any = false;
+  for (int i = 0; i < 256; ++i) any |= p[i] > t[i];
+  return any;
 #endif
-  Pixel m = 0;
-  for (int i = 0; i < n; ++i) m = p[i] > m ? p[i] : m;
-  return m > t;
 }
 
 // sum_{x=a}^{b} x^k for k = 1, 2, 3 (polynomial identities, valid for any integers).
@@ -95,37 +91,41 @@ inline double Sum1(double n) { return n * (n + 1) / 2; }
 inline double Sum2(double n) { return n * (n + 1) * (2 * n + 1) / 6; }
 inline double Sum3(double n) { return Sum1(n) * Sum1(n); }
 
-// Median of 9 by the exchange network of Paeth (Graphics Gems), else
-// nth_element.
+// Median of 9 by the exchange network of Paeth (Graphics Gems), for floats
+// or 8 float lanes at once (branch-free: minps, maxps).
+using MedianF8 = float __attribute__((vector_size(32)));
+template <class T>
+T Median9(T* p) {
+  auto sort2 = [](T& a, T& b) {
+    const T lo = b < a ? b : a, hi = a < b ? b : a;
+    a = lo;
+    b = hi;
+  };
+  sort2(p[1], p[2]);
+  sort2(p[4], p[5]);
+  sort2(p[7], p[8]);
+  sort2(p[0], p[1]);
+  sort2(p[3], p[4]);
+  sort2(p[6], p[7]);
+  sort2(p[1], p[2]);
+  sort2(p[4], p[5]);
+  sort2(p[7], p[8]);
+  sort2(p[0], p[3]);
+  sort2(p[5], p[8]);
+  sort2(p[4], p[7]);
+  sort2(p[3], p[6]);
+  sort2(p[1], p[4]);
+  sort2(p[2], p[5]);
+  sort2(p[4], p[7]);
+  sort2(p[4], p[2]);
+  sort2(p[6], p[4]);
+  sort2(p[4], p[2]);
+  return p[4];
+}
+
+// Median of n floats: the network for 9, else nth_element.
 float Median(float* begin, float* end) {
-  if (end - begin == 9) {
-    float* p = begin;
-    auto sort2 = [](float& a, float& b) {  // branch-free (minss, maxss)
-      const float lo = std::min(a, b), hi = std::max(a, b);
-      a = lo;
-      b = hi;
-    };
-    sort2(p[1], p[2]);
-    sort2(p[4], p[5]);
-    sort2(p[7], p[8]);
-    sort2(p[0], p[1]);
-    sort2(p[3], p[4]);
-    sort2(p[6], p[7]);
-    sort2(p[1], p[2]);
-    sort2(p[4], p[5]);
-    sort2(p[7], p[8]);
-    sort2(p[0], p[3]);
-    sort2(p[5], p[8]);
-    sort2(p[4], p[7]);
-    sort2(p[3], p[6]);
-    sort2(p[1], p[4]);
-    sort2(p[2], p[5]);
-    sort2(p[4], p[7]);
-    sort2(p[4], p[2]);
-    sort2(p[6], p[4]);
-    sort2(p[4], p[2]);
-    return p[4];
-  }
+  if (end - begin == 9) return Median9(begin);
   float* mid = begin + (end - begin) / 2;
   std::nth_element(begin, mid, end);
   return *mid;
@@ -216,6 +216,7 @@ CentroidDetector::CentroidDetector(const DetectorOptions& options, int width, in
   tile_scratch_.resize(2 * tiles + 32);
   const int per_side = (options.tile_px + options.background_step - 1) / options.background_step;
   samples_.resize(static_cast<size_t>(per_side) * per_side + 1);
+  threshold_row_.resize(2 * (static_cast<size_t>(width) + kBlock));
   runs_.resize(options.max_runs);
   run_blob_.resize(options.max_runs);
   run_next_.resize(options.max_runs);
@@ -262,10 +263,15 @@ void CentroidDetector::EstimateBackground(const ImageView& frame) {
       const int v0 = ty * tile, v1 = std::min(height_, v0 + tile);
       const int su = u0 + std::min(step / 2, u1 - u0 - 1),
                 sv = v0 + std::min(step / 2, v1 - v0 - 1);
-      int n = 0;
+      int n = 0, low = std::numeric_limits<Pixel>::max(), high = 0;
       for (int v = sv; v < v1; v += step) {
         const Pixel* row = reinterpret_cast<const Pixel*>(frame.data + v * frame.stride_bytes);
-        for (int u = su; u < u1; u += step) samples_[n++] = row[u];
+        for (int u = su; u < u1; u += step) {
+          const int x = row[u];
+          samples_[n++] = static_cast<uint16_t>(x);
+          low = std::min(low, x);
+          high = std::max(high, x);
+        }
       }
       // Median, a robust sigma from the lower half (median minus its 16th
       // percentile: targets and glints only ever add to the upper half),
@@ -278,10 +284,21 @@ void CentroidDetector::EstimateBackground(const ImageView& frame) {
       // same figures as by selection, without sorting. Otherwise selection.
       uint16_t* smp = samples_.data();
       const int k16 = (n * 16) / 100;
-      int low = smp[0];
-      for (int i = 1; i < n; ++i) low = std::min<int>(low, smp[i]);
-      int32_t histogram[kHistogramBins] = {};
-      for (int i = 0; i < n; ++i) ++histogram[std::min(smp[i] - low, kHistogramBins - 1)];
+      // Only the bins up to the largest sample are used (and cleared); four
+      // partial histograms, so that runs of equal samples (the noise is a
+      // few DN) do not wait for each other's increments.
+      const int bins = std::min(high - low, kHistogramBins - 1) + 1;
+      int32_t part[4][kHistogramBins];
+      for (auto& h : part) std::fill(h, h + bins, 0);
+      int i4 = 0;
+      for (; i4 + 4 <= n; i4 += 4) {
+        for (int k = 0; k < 4; ++k) ++part[k][std::min(smp[i4 + k] - low, kHistogramBins - 1)];
+      }
+      for (; i4 < n; ++i4) ++part[0][std::min(smp[i4] - low, kHistogramBins - 1)];
+      int32_t histogram[kHistogramBins];
+      for (int k = 0; k < bins; ++k)
+        histogram[k] = (part[0][k] + part[1][k]) + (part[2][k] + part[3][k]);
+      // (The order statistics below stop at the last filled bin, < bins.)
       int median = 0, p16 = 0, bin = 0, below = 0;
       while (below + histogram[bin] <= k16) below += histogram[bin++];
       p16 = low + bin;
@@ -302,7 +319,7 @@ void CentroidDetector::EstimateBackground(const ImageView& frame) {
       const int first = std::max(low, static_cast<int>(std::ceil(lo)));
       const int last = static_cast<int>(std::floor(hi));
       if (by_histogram && last - low < kHistogramBins - 1) {
-        for (int x = first; x <= last; ++x) {
+        for (int x = first, end = std::min(last, low + bins - 1); x <= end; ++x) {
           const int k = histogram[x - low];
           sum += static_cast<double>(k) * x;
           sum2 += static_cast<double>(k) * x * x;
@@ -327,9 +344,34 @@ void CentroidDetector::EstimateBackground(const ImageView& frame) {
   }
   // 3x3 median over the tiles (a tile filled by a large target takes its
   // neighbours' values).
+  // Interior tiles 8 at a time (the same exchange network in vector lanes;
+  // the last group of a row overlaps the one before), the border one by one.
+  const bool vector_median = tiles_x_ >= 10 && tiles_y_ >= 3;
+  if (vector_median) {
+    for (int which = 0; which < 2; ++which) {
+      const float* raw = which == 0 ? raw_level : raw_noise;
+      float* out = (which == 0 ? tile_level_ : tile_noise_).data();
+      for (int ty = 1; ty + 1 < tiles_y_; ++ty) {
+        for (int tx = 1;; tx = std::min(tx + 8, tiles_x_ - 9)) {
+          MedianF8 w[9];
+          for (int dy = -1; dy <= 1; ++dy) {
+            for (int dx = -1; dx <= 1; ++dx) {
+              std::memcpy(&w[(dy + 1) * 3 + dx + 1],
+                          raw + static_cast<size_t>(ty + dy) * tiles_x_ + tx + dx,
+                          sizeof(MedianF8));
+            }
+          }
+          const MedianF8 m = Median9(w);
+          std::memcpy(out + static_cast<size_t>(ty) * tiles_x_ + tx, &m, sizeof m);
+          if (tx == tiles_x_ - 9) break;
+        }
+      }
+    }
+  }
   float window[9];
   for (int ty = 0; ty < tiles_y_; ++ty) {
     for (int tx = 0; tx < tiles_x_; ++tx) {
+      if (vector_median && ty > 0 && ty + 1 < tiles_y_ && tx > 0 && tx + 1 < tiles_x_) continue;
       for (int which = 0; which < 2; ++which) {
         const float* raw = which == 0 ? raw_level : raw_noise;
         int n = 0;
@@ -381,17 +423,38 @@ bool CentroidDetector::ScanRuns(const ImageView& frame, int u0, int v0, int u1, 
     }
     return i;
   };
-  int prev_begin = 0, prev_end = 0;
+  // The threshold row: pixel u of a row of tiles against thr[u] (its tile's
+  // integer threshold: pixel > threshold <=> pixel > floor(threshold); the
+  // thresholds are >= 0, the level being a mean of pixel values and the
+  // step >= 0). Filled for [u0, u1 + kBlock) whenever the row of tiles
+  // changes; past the frame's width it never lets a pixel through.
+  Pixel* thr = reinterpret_cast<Pixel*>(threshold_row_.data());
+  constexpr int kPixelMax = std::numeric_limits<Pixel>::max();
   const int tile = options_.tile_px;
+  const int fill_end = std::min(u1 + kBlock, width_ + kBlock);
+  int thr_tile_row = -1;
+  const int max_value = frame.MaxValue();
+  int prev_begin = 0, prev_end = 0;
   for (int v = v0; v <= v1; ++v) {
     const Pixel* row = reinterpret_cast<const Pixel*>(frame.data + v * frame.stride_bytes);
-    const int32_t* thresholds =
-        tile_threshold_int_.data() + static_cast<size_t>(v / tile) * tiles_x_;
+    if (v / tile != thr_tile_row) {
+      thr_tile_row = v / tile;
+      const int32_t* thresholds =
+          tile_threshold_int_.data() + static_cast<size_t>(thr_tile_row) * tiles_x_;
+      for (int u = u0; u < fill_end;) {
+        const int tx = u / tile;
+        const int end = std::min(fill_end, (tx + 1) * tile);
+        const Pixel value =
+            tx < tiles_x_ ? static_cast<Pixel>(std::clamp<int32_t>(thresholds[tx], 0, kPixelMax))
+                          : static_cast<Pixel>(kPixelMax);
+        std::fill(thr + u, thr + end, value);
+        u = end;
+      }
+    }
     const int cur_begin = run_count_;
     int p = prev_begin;  // first previous-row run that may touch the next run
     bool open = false;
-    int start = 0, peak = 0, peak_x = 0, saturated = 0;
-    const int max_value = frame.MaxValue();
+    int start = 0, peak = 0, saturated = 0;
     bool ok = true;
     auto close = [&](int end) {
       if (run_count_ == capacity) {
@@ -399,7 +462,7 @@ bool CentroidDetector::ScanRuns(const ImageView& frame, int u0, int v0, int u1, 
         return;
       }
       const int32_t id = run_count_++;
-      runs[id] = Run{v, start, end, id, peak, peak_x, saturated};
+      runs[id] = Run{v, start, end, id, peak, saturated};
       while (p < prev_end && runs[p].x1 + 1 < start) ++p;
       for (int q = p; q < prev_end && runs[q].x0 <= end + 1; ++q) {
         const int32_t a = find(q), b = find(id);
@@ -413,91 +476,52 @@ bool CentroidDetector::ScanRuns(const ImageView& frame, int u0, int v0, int u1, 
       }
       open = false;
     };
-    // One threshold per tile: segments walk the tiles without a division.
-    for (int s = u0, tx = u0 / tile; s <= u1 && ok; ++tx) {
-      // Dark spans first: kSpanTiles whole tiles at a time with nothing
-      // above the smallest of their thresholds (and no run open) are
-      // skipped with one vectorised maximum.
-      if (!open && s == tx * tile) {
-        while (tx + kSpanTiles <= tiles_x_ && s + kSpanTiles * tile - 1 <= u1) {
-          int t_min = thresholds[tx];
-          for (int k = 1; k < kSpanTiles; ++k) t_min = std::min(t_min, thresholds[tx + k]);
-          if (AnyAboveSpan(row + s, kSpanTiles * tile, t_min)) break;
-          s += kSpanTiles * tile;
-          tx += kSpanTiles;
-        }
-        if (s > u1) break;
+    int checked = u0;  // [.., checked) was tested as one dark span and failed
+    for (int b = u0; b <= u1 && ok;) {
+      // Dark spans of 4 blocks, no run open: one test.
+      if (!open && b >= checked) {
+        while (b + 4 * kBlock - 1 <= u1 && !AnyAbove256(row + b, thr + b)) b += 4 * kBlock;
+        if (b > u1) break;
+        checked = b + 4 * kBlock;
       }
-      const int seg_end = std::min(u1, (tx + 1) * tile - 1);
-      const int t = thresholds[tx];
-      for (int b = s; b <= seg_end && ok;) {
-        const int n = std::min(kBlock, seg_end - b + 1);
-        if (!AnyAbove(row + b, n, t)) {
-          if (open) close(b - 1);
-          b += n;
-          continue;
-        }
-#if defined(__AVX2__)
-        if constexpr (std::is_same_v<Pixel, uint8_t>) {
-          if (n == kBlock && t >= 0 && t < 255) {
-            // Runs from the block's bit mask of pixels above the threshold:
-            // only the pixels of runs are touched one by one.
-            const uint64_t mask = AboveMask(row + b, t);
-            auto extend = [&](int from, int to) {  // pixels [from, to) of an open run
-              for (int u = from; u < to; ++u) {
-                const int x = row[u];
-                if (x > peak) {
-                  peak = x;
-                  peak_x = u;
-                }
-                saturated += x >= max_value;
-              }
-            };
-            int i = 0;
-            while (i < kBlock && ok) {
-              if (open) {
-                const uint64_t below = ~mask >> i;
-                const int length = below == 0 ? kBlock - i : __builtin_ctzll(below);
-                extend(b + i, b + i + length);
-                i += length;
-                if (i < kBlock) close(b + i - 1);
-              } else {
-                const uint64_t above = mask >> i;
-                if (above == 0) break;
-                i += __builtin_ctzll(above);
-                open = true;
-                start = b + i;
-                peak = -1;
-                saturated = 0;
-              }
-            }
-            b += n;
-            continue;
-          }
-        }
-#endif
-        for (int u = b; u < b + n; ++u) {
-          const int x = row[u];
-          if (x > t) {
-            if (!open) {
-              open = true;
-              start = u;
-              peak = x;
-              peak_x = u;
-              saturated = 0;
-            } else if (x > peak) {
-              peak = x;
-              peak_x = u;
-            }
-            saturated += x >= max_value;
-          } else if (open) {
-            close(u - 1);
-            if (!ok) break;
-          }
-        }
+      const int n = std::min(kBlock, u1 - b + 1);
+      uint64_t mask = 0;
+      if (b + kBlock <= width_) {
+        mask = AboveMask(row + b, thr + b);
+        if (n < kBlock) mask &= (uint64_t{1} << n) - 1;
+      } else {
+        for (int i = 0; i < n; ++i) mask |= static_cast<uint64_t>(row[b + i] > thr[b + i]) << i;
+      }
+      if (mask == 0) {
+        if (open) close(b - 1);
         b += n;
+        continue;
       }
-      s = seg_end + 1;
+      // Runs from the block's bit mask: only the pixels of runs are read
+      // one by one.
+      int i = 0;
+      while (i < n && ok) {
+        if (open) {
+          const uint64_t below = ~mask >> i;
+          const int length = below == 0 ? kBlock - i : __builtin_ctzll(below);
+          for (int u = b + i; u < b + i + length; ++u) {
+            const int x = row[u];
+            peak = std::max(peak, x);
+            saturated += x >= max_value;
+          }
+          i += length;
+          if (i < n) close(b + i - 1);
+        } else {
+          const uint64_t above = mask >> i;
+          if (above == 0) break;
+          i += __builtin_ctzll(above);
+          open = true;
+          start = b + i;
+          peak = 0;
+          saturated = 0;
+        }
+      }
+      b += n;
     }
     if (open && ok) close(u1);
     if (!ok) return false;
@@ -549,11 +573,7 @@ void CentroidDetector::LabelBlobs() {
     blob.x0 = std::min(blob.x0, run.x0);
     blob.x1 = std::max(blob.x1, run.x1);
     blob.y1 = std::max(blob.y1, run.y);
-    if (run.peak > blob.peak) {
-      blob.peak = run.peak;
-      blob.peak_x = run.peak_x;
-      blob.peak_y = run.y;
-    }
+    blob.peak = std::max(blob.peak, run.peak);
     blob.saturated += run.saturated;
     const double a = run.x0 - blob.ox, e = run.x1 - blob.ox, y = run.y - blob.oy;
     const double s1 = Sum1(e) - Sum1(a - 1), s2 = Sum2(e) - Sum2(a - 1), s3 = Sum3(e) - Sum3(a - 1);

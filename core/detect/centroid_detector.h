@@ -197,14 +197,13 @@ class CentroidDetector {
     int32_t y, x0, x1;  // x1 inclusive
     int32_t parent;
     int32_t peak;
-    int32_t peak_x;
     int32_t saturated;
   };
   struct Blob {
     int area = 0, runs = 0;
     int first_run = -1, last_run = -1;   // the blob's runs, linked by run_next_
     int x0 = 0, y0 = 0, x1 = 0, y1 = 0;  // inclusive bounding box
-    int peak = 0, peak_x = 0, peak_y = 0, saturated = 0;
+    int peak = 0, saturated = 0;
     // Binary moments: sums of x, y, x^2, xy, y^2, x^3, x^2 y, x y^2, y^3
     // about the blob's first pixel (kept small for precision).
     double ox = 0, oy = 0;
@@ -238,6 +237,9 @@ class CentroidDetector {
   std::vector<float> tile_level_, tile_noise_, tile_threshold_, tile_scratch_;
   std::vector<int32_t> tile_threshold_int_;
   std::vector<uint16_t> samples_;
+  // The scan's per-pixel thresholds of a row of tiles (Mono8 or Mono16
+  // words), width + 64 pixels.
+  std::vector<uint8_t> threshold_row_;
   std::vector<Run> runs_;
   int run_count_ = 0;
   std::vector<Blob> blobs_;

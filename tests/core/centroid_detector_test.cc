@@ -592,6 +592,91 @@ TEST(CentroidDetector, ConnectedComponentsAgreeWithOpenCv) {
   EXPECT_EQ(detector.summary().rejected[static_cast<int>(RejectReason::kTooSmall)], small);
 }
 
+TEST(CentroidDetector, ComponentsFollowTheLocalThresholdsInBothFormats) {
+  // Random shapes on a background that rises across the tiles (local
+  // thresholds differ from tile to tile, runs cross tile borders), a width
+  // that is no multiple of the scan's blocks: the detector's blobs are the
+  // 8-connected components of `pixel > ThresholdAt(u, v)`, in Mono8 and in
+  // Mono16 (12 bits), full frame and in a window.
+  const int w = 333, h = 211;
+  Rng rng(62);
+  // Background level + 0..2 DN; a quarter of the pixels 0..59 DN brighter
+  // (many near the thresholds, so that a pixel judged against another tile's
+  // threshold changes the runs).
+  cv::Mat level(h, w, CV_32S);
+  for (int v = 0; v < h; ++v) {
+    for (int u = 0; u < w; ++u) {
+      level.at<int>(v, u) = 10 + u / 3 + v / 5 + static_cast<int>(rng.Uniform(0, 3)) +
+                            (rng.Bernoulli(0.25) ? static_cast<int>(rng.Uniform(0, 60)) : 0);
+    }
+  }
+  for (const int scale : {1, 16}) {
+    cv::Mat image(h, w, scale == 1 ? CV_8UC1 : CV_16UC1);
+    for (int v = 0; v < h; ++v) {
+      for (int u = 0; u < w; ++u) {
+        const int x = level.at<int>(v, u) * scale;
+        if (scale == 1) {
+          image.at<uint8_t>(v, u) = static_cast<uint8_t>(x);
+        } else {
+          image.at<uint16_t>(v, u) = static_cast<uint16_t>(x);
+        }
+      }
+    }
+    ImageView view;
+    view.data = reinterpret_cast<const std::byte*>(image.data);
+    view.width = w;
+    view.height = h;
+    view.stride_bytes = static_cast<std::ptrdiff_t>(image.step);
+    if (scale != 1) {
+      view.format = PixelFormat::kMono16;
+      view.bit_depth = 12;
+    }
+    DetectorOptions options;
+    options.tile_px = 32;
+    options.background_step = 2;
+    options.min_area_px = 3;
+    CentroidDetector detector = MakeDetector(options, w, h);
+    ASSERT_TRUE(detector.Detect(view).ok());
+    // The reference: each pixel against the threshold the pass used there.
+    cv::Mat above(h, w, CV_8U);
+    int thresholds_seen = 0, runs = 0;
+    double last = -1;
+    for (int v = 0; v < h; ++v) {
+      for (int u = 0; u < w; ++u) {
+        const double t = detector.ThresholdAt(u, v);
+        const int x = scale == 1 ? image.at<uint8_t>(v, u) : image.at<uint16_t>(v, u);
+        above.at<uint8_t>(v, u) = x > t ? 255 : 0;
+        runs += x > t && (u == 0 || above.at<uint8_t>(v, u - 1) == 0);
+        thresholds_seen += t != last;
+        last = t;
+      }
+    }
+    EXPECT_GT(thresholds_seen, 1000) << "the thresholds must vary along the rows";
+    cv::Mat labels, stats, centroids;
+    const int n = cv::connectedComponentsWithStats(above, labels, stats, centroids, 8);
+    int small = 0;
+    for (int i = 1; i < n; ++i) small += stats.at<int>(i, cv::CC_STAT_AREA) < 3;
+    EXPECT_GT(n, 500);
+    EXPECT_EQ(detector.summary().runs, runs) << "scale " << scale;
+    EXPECT_EQ(detector.summary().blobs, n - 1) << "scale " << scale;
+    EXPECT_EQ(detector.summary().rejected[static_cast<int>(RejectReason::kTooSmall)], small)
+        << "scale " << scale;
+    // A window at the right edge (partial blocks, the frame's last pixel):
+    // its blobs are the components of the window's own crop.
+    std::vector<Prediction> predictions(1);
+    predictions[0].uv = {w - 8.0, h / 2.0};  // the window is cut by the right edge
+    predictions[0].radius_px = 12;
+    ASSERT_TRUE(detector.DetectWindows(view, predictions).ok());
+    const double half = predictions[0].radius_px + options.search_px;
+    const int u0 = static_cast<int>(std::floor(predictions[0].uv.x() - half));
+    const int v0 = static_cast<int>(std::floor(predictions[0].uv.y() - half));
+    const int v1 = static_cast<int>(std::ceil(predictions[0].uv.y() + half));
+    const cv::Mat crop = above(cv::Range(v0, v1 + 1), cv::Range(u0, w));
+    const int m = cv::connectedComponents(crop, labels, 8);
+    EXPECT_EQ(detector.summary().blobs, m - 1) << "scale " << scale;
+  }
+}
+
 TEST(CentroidDetector, ErrorsAreNamed) {
   DetectorOptions options;
   options.tile_px = 5;
