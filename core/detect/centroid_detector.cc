@@ -86,10 +86,10 @@ inline bool AnyAbove256(const Pixel* p, const Pixel* t) {
 #endif
 }
 
-// sum_{x=a}^{b} x^k for k = 1, 2, 3 (polynomial identities, valid for any integers).
-inline double Sum1(double n) { return n * (n + 1) / 2; }
-inline double Sum2(double n) { return n * (n + 1) * (2 * n + 1) / 6; }
-inline double Sum3(double n) { return Sum1(n) * Sum1(n); }
+// sum_{x=0}^{n} x^k for k = 1, 2 (polynomial identities, valid for any
+// integer n; exact).
+inline int64_t Sum1(int64_t n) { return n * (n + 1) / 2; }
+inline int64_t Sum2(int64_t n) { return n * (n + 1) * (2 * n + 1) / 6; }
 
 // Median of 9 by the exchange network of Paeth (Graphics Gems), for floats
 // or 8 float lanes at once (branch-free: minps, maxps).
@@ -575,17 +575,16 @@ void CentroidDetector::LabelBlobs() {
     blob.y1 = std::max(blob.y1, run.y);
     blob.peak = std::max(blob.peak, run.peak);
     blob.saturated += run.saturated;
-    const double a = run.x0 - blob.ox, e = run.x1 - blob.ox, y = run.y - blob.oy;
-    const double s1 = Sum1(e) - Sum1(a - 1), s2 = Sum2(e) - Sum2(a - 1), s3 = Sum3(e) - Sum3(a - 1);
-    blob.m[0] += s1;
-    blob.m[1] += n * y;
-    blob.m[2] += s2;
-    blob.m[3] += y * s1;
-    blob.m[4] += n * y * y;
-    blob.m[5] += s3;
-    blob.m[6] += y * s2;
-    blob.m[7] += y * y * s1;
-    blob.m[8] += n * y * y * y;
+    // Exact in 64-bit integers (|x|, |y| < 65536 about the blob's first pixel).
+    const int64_t a = run.x0 - static_cast<int64_t>(blob.ox),
+                  e = run.x1 - static_cast<int64_t>(blob.ox);
+    const int64_t y = run.y - static_cast<int64_t>(blob.oy);
+    const int64_t s1 = Sum1(e) - Sum1(a - 1), s2 = Sum2(e) - Sum2(a - 1);
+    blob.m[0] += static_cast<double>(s1);
+    blob.m[1] += static_cast<double>(n * y);
+    blob.m[2] += static_cast<double>(s2);
+    blob.m[3] += static_cast<double>(y * s1);
+    blob.m[4] += static_cast<double>(n * y * y);
   }
 }
 
@@ -594,43 +593,54 @@ namespace {
 struct Shape {
   Eigen::Vector2d centroid;
   double aspect = 1, fill = 1, asymmetry = 0;
-  double l1 = 1, l2 = 1, theta = 0;  // principal variances and the angle of the first axis
+  double l1 = 1, l2 = 1;      // principal variances
+  double cos1 = 1, sin1 = 0;  // direction of the first axis
 };
 
 // Shape of a blob from its (weighted) moment sums about an origin:
-// [x, y, xx, xy, yy, xxx, xxy, xyy, yyy]; `pixel_variance` is 1/12 for a
-// binary blob (each pixel a unit square), 0 for an intensity image.
-Shape MomentShape(double area, const std::array<double, 9>& m, double pixel_variance) {
+// [x, y, xx, xy, yy] and, when `third` (the asymmetry), [xxx, xxy, xyy,
+// yyy]; `pixel_variance` is 1/12 for a binary blob (each pixel a unit
+// square), 0 for an intensity image. No transcendental calls: the axis from
+// the half-angle formulas of theta = atan2(2 cxy, cxx - cyy) / 2 (its sign
+// does not matter: the asymmetry is even in each axis).
+Shape MomentShape(double area, const double* m, double pixel_variance, bool third) {
   const double ia = 1.0 / area;
   const double mx = m[0] * ia, my = m[1] * ia;
   const double exx = m[2] * ia, exy = m[3] * ia, eyy = m[4] * ia;
   // Each pixel is a unit square: its own extent adds 1/12 to the variances.
   const double cxx = exx - mx * mx + pixel_variance, cyy = eyy - my * my + pixel_variance;
   const double cxy = exy - mx * my;
-  const double m30 = m[5] * ia - 3 * mx * exx + 2 * mx * mx * mx;
-  const double m21 = m[6] * ia - 2 * mx * exy - my * exx + 2 * mx * mx * my;
-  const double m12 = m[7] * ia - 2 * my * exy - mx * eyy + 2 * my * my * mx;
-  const double m03 = m[8] * ia - 3 * my * eyy + 2 * my * my * my;
-  const double half_trace = 0.5 * (cxx + cyy);
-  const double root = std::sqrt(0.25 * (cxx - cyy) * (cxx - cyy) + cxy * cxy);
+  const double half_trace = 0.5 * (cxx + cyy), half_difference = 0.5 * (cxx - cyy);
+  const double root = std::sqrt(half_difference * half_difference + cxy * cxy);
   const double l1 = half_trace + root, l2 = std::max(half_trace - root, 1e-12);
-  const double theta = 0.5 * std::atan2(2 * cxy, cxx - cyy);
-  const double c = std::cos(theta), s = std::sin(theta);
-  const double g1 = c * c * c * m30 + 3 * c * c * s * m21 + 3 * c * s * s * m12 + s * s * s * m03;
-  const double g2 = -s * s * s * m30 + 3 * s * s * c * m21 - 3 * s * c * c * m12 + c * c * c * m03;
   Shape shape;
   shape.centroid = {mx, my};
   shape.aspect = std::sqrt(l1 / l2);
   shape.l1 = l1;
   shape.l2 = l2;
-  shape.theta = theta;
   shape.fill = area / (4 * std::numbers::pi * std::sqrt(l1 * l2));
-  shape.asymmetry = std::hypot(g1 / std::pow(l1, 1.5), g2 / std::pow(l2, 1.5));
+  if (root > 0) {
+    const double cos2 = std::clamp(half_difference / root, -1.0, 1.0);  // cos 2 theta
+    shape.cos1 = std::sqrt(0.5 * (1 + cos2));
+    shape.sin1 = std::copysign(std::sqrt(0.5 * (1 - cos2)), cxy);
+  }
+  if (third) {
+    const double m30 = m[5] * ia - 3 * mx * exx + 2 * mx * mx * mx;
+    const double m21 = m[6] * ia - 2 * mx * exy - my * exx + 2 * mx * mx * my;
+    const double m12 = m[7] * ia - 2 * my * exy - mx * eyy + 2 * my * my * mx;
+    const double m03 = m[8] * ia - 3 * my * eyy + 2 * my * my * my;
+    const double c = shape.cos1, s = shape.sin1;
+    const double g1 = c * c * c * m30 + 3 * c * c * s * m21 + 3 * c * s * s * m12 + s * s * s * m03;
+    const double g2 =
+        -s * s * s * m30 + 3 * s * s * c * m21 - 3 * s * c * c * m12 + c * c * c * m03;
+    const double a1 = g1 / (l1 * std::sqrt(l1)), a2 = g2 / (l2 * std::sqrt(l2));
+    shape.asymmetry = std::sqrt(a1 * a1 + a2 * a2);
+  }
   return shape;
 }
 
-Shape BlobShape(double area, const std::array<double, 9>& m, double ox, double oy) {
-  Shape shape = MomentShape(area, m, 1.0 / 12);
+Shape BlobShape(double area, const std::array<double, 5>& m, double ox, double oy) {
+  Shape shape = MomentShape(area, m.data(), 1.0 / 12, false);
   shape.centroid += Eigen::Vector2d(ox, oy);
   return shape;
 }
@@ -657,6 +667,15 @@ inline double Total(F8 v) {
 #endif
 }
 inline F8 Select(I8 mask, F8 a) { return mask ? a : F8{}; }
+// min(max(a, 0), 1) for a not NaN.
+inline F8 Clamp01(F8 a) {
+#if defined(__AVX__)
+  return _mm256_min_ps(_mm256_max_ps(a, F8{}), F8{} + 1.0f);
+#else
+  a = a > 1.0f ? F8{} + 1.0f : a;
+  return a < 0.0f ? F8{} : a;
+#endif
+}
 inline F8 Sqrt(F8 x) {
 #if defined(__AVX__)
   return _mm256_sqrt_ps(x);
@@ -673,6 +692,24 @@ using U16x8 = uint16_t __attribute__((vector_size(16)));
 // past their segment.
 template <class Pixel>
 inline F8 Load8(const Pixel* row, int u, int width, float ref) {
+#if defined(__AVX2__)
+  // Straight from the row into the widening conversion (GCC 12 converts
+  // 8-bit lanes to float one by one otherwise).
+  __m128i q;
+  if (u + 8 <= width) [[likely]] {
+    q = sizeof(Pixel) == 1 ? _mm_loadl_epi64(reinterpret_cast<const __m128i*>(row + u))
+                           : _mm_loadu_si128(reinterpret_cast<const __m128i*>(row + u));
+  } else {
+    alignas(16) Pixel p[16 / sizeof(Pixel)] = {};
+    for (int i = 0; u + i < width; ++i) p[i] = row[u + i];
+    q = _mm_load_si128(reinterpret_cast<const __m128i*>(p));
+  }
+  if constexpr (std::is_same_v<Pixel, uint8_t>) {
+    return _mm256_cvtepi32_ps(_mm256_cvtepu8_epi32(q)) - ref;
+  } else {
+    return _mm256_cvtepi32_ps(_mm256_cvtepu16_epi32(q)) - ref;
+  }
+#else
   using P8 = std::conditional_t<std::is_same_v<Pixel, uint8_t>, U8x8, U16x8>;
   static_assert(sizeof(P8) == 8 * sizeof(Pixel));
   P8 p;
@@ -682,17 +719,6 @@ inline F8 Load8(const Pixel* row, int u, int width, float ref) {
     p = P8{};
     for (int i = 0; u + i < width; ++i) p[i] = row[u + i];
   }
-#if defined(__AVX2__)
-  // (GCC 12 converts 8-bit lanes to float one by one otherwise.)
-  __m128i q;
-  if constexpr (std::is_same_v<Pixel, uint8_t>) {
-    q = _mm_loadl_epi64(reinterpret_cast<const __m128i*>(&p));
-    return _mm256_cvtepi32_ps(_mm256_cvtepu8_epi32(q)) - ref;
-  } else {
-    q = _mm_loadu_si128(reinterpret_cast<const __m128i*>(&p));
-    return _mm256_cvtepi32_ps(_mm256_cvtepu16_epi32(q)) - ref;
-  }
-#else
   return __builtin_convertvector(__builtin_convertvector(p, I8), F8) - ref;
 #endif
 }
@@ -757,7 +783,17 @@ bool CentroidDetector::Measure(const ImageView& frame, const Blob& blob,
         const F8 py = fq0 + static_cast<float>(p2 * dy);
         F8 dx = kLane + static_cast<float>(bu0 - c0.x()), pos = kLane;
         const float count = static_cast<float>(bu1 - bu0 + 1);
+        // Groups of 8 with no pixel in the ring (outside its outer chord, or
+        // within the inner one, with a margin far above the rounding of r^2)
+        // would only add zeros: skipped.
+        const double outer_half = std::sqrt(out2 - dy * dy) + 1e-3;
+        const double inner_half = dy * dy < in2 ? std::sqrt(in2 - dy * dy) - 1e-3 : 0.0;
         for (int u = bu0; u <= bu1; u += 8, dx += 8.0f, pos += 8.0f) {
+          const double first = u - c0.x(), last = first + 7;
+          if (last < -outer_half || first > outer_half ||
+              (first > -inner_half && last < inner_half)) {
+            continue;
+          }
           const F8 r2 = dx * dx + dy2;
           const F8 x = Load8(row, u, width, ref);
           const I8 keep =
@@ -865,12 +901,11 @@ bool CentroidDetector::Measure(const ImageView& frame, const Blob& blob,
     }
     const std::array<double, 9> m = {Total(m0), Total(m1), Total(m2), Total(m3), Total(m4),
                                      Total(m5), Total(m6), Total(m7), Total(m8)};
-    const Shape image = MomentShape(tsj, m, 0.0);
+    const Shape image = MomentShape(tsj, m.data(), 0.0, true);
     // Below max_asymmetry it passes whatever its noise: the second pass only
     // for the others.
     if (image.asymmetry > options_.max_asymmetry) {
-      const float ca = static_cast<float>(std::cos(image.theta)),
-                  sa = static_cast<float>(std::sin(image.theta));
+      const float ca = static_cast<float>(image.cos1), sa = static_cast<float>(image.sin1);
       const float icx = static_cast<float>(image.centroid.x()),
                   icy = static_cast<float>(image.centroid.y());
       const float l1x3 = static_cast<float>(3 * image.l1), l2x3 = static_cast<float>(3 * image.l2);
@@ -883,8 +918,8 @@ bool CentroidDetector::Measure(const ImageView& frame, const Blob& blob,
         n1 += var * h1 * h1;
         n2 += var * h2 * h2;
       });
-      const double sigma1 = std::sqrt(Total(n1)) / tsj / std::pow(image.l1, 1.5);
-      const double sigma2 = std::sqrt(Total(n2)) / tsj / std::pow(image.l2, 1.5);
+      const double sigma1 = std::sqrt(Total(n1)) / tsj / (image.l1 * std::sqrt(image.l1));
+      const double sigma2 = std::sqrt(Total(n2)) / tsj / (image.l2 * std::sqrt(image.l2));
       const double noise_asymmetry = std::sqrt(0.5 * (sigma1 * sigma1 + sigma2 * sigma2));
       if (image.asymmetry > options_.max_asymmetry + 3 * noise_asymmetry) {
         Reject(RejectReason::kAsymmetric);
@@ -909,7 +944,8 @@ bool CentroidDetector::Measure(const ImageView& frame, const Blob& blob,
     const int v0 = static_cast<int>(std::floor(c.y() - outer)),
               v1 = static_cast<int>(std::ceil(c.y() + outer));
     F8 s0{}, sj{}, sx{}, sy{}, vx{}, vy{}, dfx{}, dfy{};
-    auto pass = [&](auto last_pass) {
+    auto pass = [&](auto last_pass, auto squared_weights) {
+      constexpr bool squared = decltype(squared_weights)::value;
       for (int v = v0; v <= v1; ++v) {
         const double dy = v - c.y();
         if (dy * dy >= outer2) continue;
@@ -923,25 +959,29 @@ bool CentroidDetector::Measure(const ImageView& frame, const Blob& blob,
         F8 dx = kLane + static_cast<float>(ua - c.x()), pos = kLane;
         F8 plane = py + fp1 * (kLane + static_cast<float>(ua - c0.x()));
         const F8 plane_step = fp1 * 8.0f;
+        // Groups of 8 outside the aperture's chord: skipped (zeros only).
+        const double half = std::sqrt(outer2 - dy * dy) + 1e-3;
         for (int u = ua; u <= ub; u += 8, dx += 8.0f, pos += 8.0f, plane += plane_step) {
+          const double first = u - c.x();
+          if (first + 7 < -half || first > half) continue;
           const F8 j = Load8(row, u, width, ref) - plane;
           const F8 r2 = dx * dx + dy2;
           const I8 in = (pos < count) & (r2 < fouter2);
           const F8 r = Sqrt(r2);
           F8 a = fouter - r;
-          a = a > 1.0f ? Splat(1.0f) : a;
-          a = a < 0.0f ? F8{} : a;
+          a = Clamp01(a);
           a = Select(in, a);
-          const F8 w = squared ? Select(j > 0.0f, j * j) : j;
+          F8 w = j;
+          if constexpr (squared) w = Select(j > 0.0f, j * j);
           const F8 aw = a * w;
           s0 += aw;
           sx += aw * dx;
           sy += aw * fdy;
           if constexpr (decltype(last_pass)::value) {
             sj += a * j;
-            const F8 dw = squared ? Select(j > 0.0f, j + j) : Splat(1.0f);
             const F8 var = fnoise2 + Select(j > 0.0f, j) * fshot;
-            const F8 adw = a * dw;
+            F8 adw = a;
+            if constexpr (squared) adw = a * Select(j > 0.0f, j + j);
             const F8 g2 = adw * adw * var;
             vx += g2 * dx * dx;
             vy += g2 * dy2;
@@ -953,10 +993,10 @@ bool CentroidDetector::Measure(const ImageView& frame, const Blob& blob,
         }
       }
     };
-    if (last) {
-      pass(std::true_type{});
+    if (squared) {
+      last ? pass(std::true_type{}, std::true_type{}) : pass(std::false_type{}, std::true_type{});
     } else {
-      pass(std::false_type{});
+      last ? pass(std::true_type{}, std::false_type{}) : pass(std::false_type{}, std::false_type{});
     }
     const double ts0 = Total(s0);
     if (!(ts0 > 0)) {

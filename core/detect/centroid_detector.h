@@ -18,7 +18,7 @@
 //     to the runs of the previous row that touch it (8-connectivity) by
 //     union-find on runs. A pass over the runs, not the image, then gives
 //     each blob its area, bounding box, peak, saturated-pixel count and
-//     binary moments up to third order (closed forms per run).
+//     binary moments up to second order (closed forms per run).
 //  3. Filters, cheapest first, each rejection counted by reason (RejectReason):
 //     area, border contact, saturated pixels, bounding-box and moment aspect,
 //     fill of the moment ellipse, then (after the local background) contrast
@@ -204,10 +204,10 @@ class CentroidDetector {
     int first_run = -1, last_run = -1;   // the blob's runs, linked by run_next_
     int x0 = 0, y0 = 0, x1 = 0, y1 = 0;  // inclusive bounding box
     int peak = 0, saturated = 0;
-    // Binary moments: sums of x, y, x^2, xy, y^2, x^3, x^2 y, x y^2, y^3
-    // about the blob's first pixel (kept small for precision).
+    // Binary moments: sums of x, y, x^2, xy, y^2 about the blob's first
+    // pixel (kept small for precision).
     double ox = 0, oy = 0;
-    std::array<double, 9> m{};
+    std::array<double, 5> m{};
   };
 
   CentroidDetector(const DetectorOptions& options, int width, int height);
