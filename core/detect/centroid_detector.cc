@@ -796,10 +796,10 @@ bool CentroidDetector::Measure(const ImageView& frame, const Blob& blob,
           }
           const F8 r2 = dx * dx + dy2;
           const F8 x = Load8(row, u, width, ref);
-          const I8 keep =
-              (pos < count) & (r2 > fin2) & (r2 <= fout2) & (x - (py + fp1 * dx) <= cut);
+          I8 keep = (pos < count) & (r2 > fin2) & (r2 <= fout2);
+          if (pass != 0) keep &= x - (py + fp1 * dx) <= cut;  // (the first pass keeps all)
           const F8 one = Select(keep, Splat(1.0f)), xk = Select(keep, x);
-          const F8 dxk = one * dx, dyk = one * fdy;
+          const F8 dxk = Select(keep, dx), dyk = Select(keep, fdy);
           n += one;
           sx += dxk;
           sy += dyk;
@@ -848,6 +848,15 @@ bool CentroidDetector::Measure(const ImageView& frame, const Blob& blob,
   const F8 fq0 = Splat(static_cast<float>(q0)), fp1 = Splat(static_cast<float>(p1));
   const F8 fnoise2 = Splat(static_cast<float>(noise2));
   const float fshot = static_cast<float>(shot);
+  // The aperture (see below): its first pass, about c0, runs with the
+  // symmetry's moments when there is a second one.
+  const bool squared = options_.weighting == CentroidWeighting::kSquared;
+  const double inner = radius - 0.5, outer = radius + 0.5;
+  const double inner2 = inner * inner, outer2 = outer * outer;
+  const float finner2 = static_cast<float>(inner2), fouter2 = static_cast<float>(outer2);
+  const float fouter = static_cast<float>(outer);
+  const bool first_aperture_merged = options_.centroid_iterations > 1;
+  F8 first_s0{}, first_sx{}, first_sy{};
   {
     // Symmetry: third moments of J over the blob re-thresholded against the
     // local background plane: the pixels of its bounding box (grown by 2)
@@ -880,7 +889,7 @@ bool CentroidDetector::Measure(const ImageView& frame, const Blob& blob,
       }
     };
     F8 sj{}, m0{}, m1{}, m2{}, m3{}, m4{}, m5{}, m6{}, m7{}, m8{};
-    for_box([&](F8 dx, F8 dy, F8 j, I8 mask) {
+    auto moments = [&](F8 dx, F8 dy, F8 j, I8 mask) {
       const F8 jm = Select(mask, j);
       const F8 jx = jm * dx, jy = jm * dy;
       sj += jm;
@@ -893,7 +902,54 @@ bool CentroidDetector::Measure(const ImageView& frame, const Blob& blob,
       m6 += jx * dx * dy;
       m7 += jx * dy * dy;
       m8 += jy * dy * dy;
-    });
+    };
+    if (first_aperture_merged) {
+      // One pass over the box and the first aperture's square (both about
+      // c0, nearly the same pixels): J once for both.
+      const int au0 = static_cast<int>(std::floor(c0.x() - outer)),
+                au1 = static_cast<int>(std::ceil(c0.x() + outer));
+      const int av0 = static_cast<int>(std::floor(c0.y() - outer)),
+                av1 = static_cast<int>(std::ceil(c0.y() + outer));
+      const int ru0 = std::min(su0, au0), ru1 = std::max(su1, au1);
+      const int rv0 = std::min(sv0, av0), rv1 = std::max(sv1, av1);
+      const float box_first = static_cast<float>(su0 - ru0),
+                  box_last = static_cast<float>(su1 - ru0);
+      auto merged_pass = [&](auto squared_weights) {
+        for (int v = rv0; v <= rv1; ++v) {
+          const double dy = v - c0.y();
+          const bool box_row = v >= sv0 && v <= sv1, aperture_row = dy * dy < outer2;
+          if (!box_row && !aperture_row) continue;
+          const F8 fdy = Splat(static_cast<float>(dy));
+          const F8 dy2 = fdy * fdy;
+          const F8 py = fq0 + static_cast<float>(p2 * dy);
+          const Pixel* row = row_at(v);
+          F8 dx = kLane + static_cast<float>(ru0 - c0.x()), pos = kLane;
+          for (int u = ru0; u <= ru1; u += 8, dx += 8.0f, pos += 8.0f) {
+            const F8 j = Load8(row, u, width, ref) - (py + fp1 * dx);
+            if (box_row)
+              moments(dx, fdy, j, (pos >= box_first) & (pos <= box_last) & (j > step_dn));
+            if (aperture_row) {
+              // (Lanes outside the aperture's square are outside its circle.)
+              const F8 r2 = dx * dx + dy2;
+              const F8 a = Select(r2 < fouter2, Clamp01(fouter - Sqrt(r2)));
+              F8 w = j;
+              if constexpr (decltype(squared_weights)::value) w = Select(j > 0.0f, j * j);
+              const F8 aw = a * w;
+              first_s0 += aw;
+              first_sx += aw * dx;
+              first_sy += aw * fdy;
+            }
+          }
+        }
+      };
+      if (squared) {
+        merged_pass(std::true_type{});
+      } else {
+        merged_pass(std::false_type{});
+      }
+    } else {
+      for_box(moments);
+    }
     const double tsj = Total(sj);
     if (!(tsj > 0)) {
       Reject(RejectReason::kLowContrast);
@@ -930,13 +986,8 @@ bool CentroidDetector::Measure(const ImageView& frame, const Blob& blob,
 
   // The aperture centroid, re-centred on itself; the uncertainty sums on the
   // last pass only.
-  const bool squared = options_.weighting == CentroidWeighting::kSquared;
   double flux = 0;
   Eigen::Vector2d var_sum = Eigen::Vector2d::Zero(), slope = Eigen::Vector2d::Ones();
-  const double inner = radius - 0.5, outer = radius + 0.5;
-  const double inner2 = inner * inner, outer2 = outer * outer;
-  const float finner2 = static_cast<float>(inner2), fouter2 = static_cast<float>(outer2);
-  const float fouter = static_cast<float>(outer);
   for (int it = 0; it < options_.centroid_iterations; ++it) {
     const bool last = it + 1 == options_.centroid_iterations;
     const int u0 = static_cast<int>(std::floor(c.x() - outer)),
@@ -993,7 +1044,11 @@ bool CentroidDetector::Measure(const ImageView& frame, const Blob& blob,
         }
       }
     };
-    if (squared) {
+    if (it == 0 && first_aperture_merged) {
+      s0 = first_s0;
+      sx = first_sx;
+      sy = first_sy;
+    } else if (squared) {
       last ? pass(std::true_type{}, std::true_type{}) : pass(std::false_type{}, std::true_type{});
     } else {
       last ? pass(std::true_type{}, std::false_type{}) : pass(std::false_type{}, std::false_type{});
