@@ -257,22 +257,13 @@ void CentroidDetector::EstimateBackground(const ImageView& frame) {
   const size_t tiles = tile_level_.size();
   float* raw_level = tile_scratch_.data();
   float* raw_noise = raw_level + tiles;
+  int32_t value_part[4][kHistogramBins] = {};  // Mono8
   for (int ty = 0; ty < tiles_y_; ++ty) {
     for (int tx = 0; tx < tiles_x_; ++tx) {
       const int u0 = tx * tile, u1 = std::min(width_, u0 + tile);
       const int v0 = ty * tile, v1 = std::min(height_, v0 + tile);
       const int su = u0 + std::min(step / 2, u1 - u0 - 1),
                 sv = v0 + std::min(step / 2, v1 - v0 - 1);
-      int n = 0, low = std::numeric_limits<Pixel>::max(), high = 0;
-      for (int v = sv; v < v1; v += step) {
-        const Pixel* row = reinterpret_cast<const Pixel*>(frame.data + v * frame.stride_bytes);
-        for (int u = su; u < u1; u += step) {
-          const int x = row[u];
-          samples_[n++] = static_cast<uint16_t>(x);
-          low = std::min(low, x);
-          high = std::max(high, x);
-        }
-      }
       // Median, a robust sigma from the lower half (median minus its 16th
       // percentile: targets and glints only ever add to the upper half),
       // then mean and std of the samples within 4 robust sigma of the median.
@@ -282,29 +273,63 @@ void CentroidDetector::EstimateBackground(const ImageView& frame) {
       // its first kHistogramBins - 1 bins (background noise always does; a
       // brighter pixel only lands in the last bin, above all of them): the
       // same figures as by selection, without sorting. Otherwise selection.
+      // Mono8: the histogram holds every value (`exact`), never selection.
+      //
+      // Four partial histograms, so that runs of equal samples (the noise is
+      // a few DN) do not wait for each other's increments; only the bins up
+      // to the largest sample are used.
+      int n = 0, low = std::numeric_limits<Pixel>::max(), high = 0;
+      constexpr bool exact = sizeof(Pixel) == 1;
       uint16_t* smp = samples_.data();
-      const int k16 = (n * 16) / 100;
-      // Only the bins up to the largest sample are used (and cleared); four
-      // partial histograms, so that runs of equal samples (the noise is a
-      // few DN) do not wait for each other's increments.
-      const int bins = std::min(high - low, kHistogramBins - 1) + 1;
-      int32_t part[4][kHistogramBins];
-      for (auto& h : part) std::fill(h, h + bins, 0);
-      int i4 = 0;
-      for (; i4 + 4 <= n; i4 += 4) {
-        for (int k = 0; k < 4; ++k) ++part[k][std::min(smp[i4 + k] - low, kHistogramBins - 1)];
-      }
-      for (; i4 < n; ++i4) ++part[0][std::min(smp[i4] - low, kHistogramBins - 1)];
       int32_t histogram[kHistogramBins];
-      for (int k = 0; k < bins; ++k)
-        histogram[k] = (part[0][k] + part[1][k]) + (part[2][k] + part[3][k]);
+      int bins = 0;
+      if constexpr (exact) {
+        // Straight into histograms of the values (kept zero between tiles).
+        for (int v = sv; v < v1; v += step) {
+          const Pixel* row = reinterpret_cast<const Pixel*>(frame.data + v * frame.stride_bytes);
+          for (int u = su; u < u1; u += step, ++n) {
+            const int x = row[u];
+            ++value_part[n & 3][x];
+            low = std::min(low, x);
+            high = std::max(high, x);
+          }
+        }
+        bins = high - low + 1;
+        for (int k = 0; k < bins; ++k) {
+          auto& h = value_part;
+          const int x = low + k;
+          histogram[k] = (h[0][x] + h[1][x]) + (h[2][x] + h[3][x]);
+          h[0][x] = h[1][x] = h[2][x] = h[3][x] = 0;
+        }
+      } else {
+        for (int v = sv; v < v1; v += step) {
+          const Pixel* row = reinterpret_cast<const Pixel*>(frame.data + v * frame.stride_bytes);
+          for (int u = su; u < u1; u += step) {
+            const int x = row[u];
+            samples_[n++] = static_cast<uint16_t>(x);
+            low = std::min(low, x);
+            high = std::max(high, x);
+          }
+        }
+        bins = std::min(high - low, kHistogramBins - 1) + 1;
+        int32_t part[4][kHistogramBins];
+        for (auto& h : part) std::fill(h, h + bins, 0);
+        int i4 = 0;
+        for (; i4 + 4 <= n; i4 += 4) {
+          for (int k = 0; k < 4; ++k) ++part[k][std::min(smp[i4 + k] - low, kHistogramBins - 1)];
+        }
+        for (; i4 < n; ++i4) ++part[0][std::min(smp[i4] - low, kHistogramBins - 1)];
+        for (int k = 0; k < bins; ++k)
+          histogram[k] = (part[0][k] + part[1][k]) + (part[2][k] + part[3][k]);
+      }
+      const int k16 = (n * 16) / 100;
       // (The order statistics below stop at the last filled bin, < bins.)
       int median = 0, p16 = 0, bin = 0, below = 0;
       while (below + histogram[bin] <= k16) below += histogram[bin++];
       p16 = low + bin;
       while (below + histogram[bin] <= n / 2) below += histogram[bin++];
       median = low + bin;
-      const bool by_histogram = bin < kHistogramBins - 1;
+      const bool by_histogram = exact || bin < kHistogramBins - 1;
       if (!by_histogram) {
         std::nth_element(smp, smp + n / 2, smp + n);
         median = smp[n / 2];
@@ -318,7 +343,7 @@ void CentroidDetector::EstimateBackground(const ImageView& frame) {
       int count = 0;
       const int first = std::max(low, static_cast<int>(std::ceil(lo)));
       const int last = static_cast<int>(std::floor(hi));
-      if (by_histogram && last - low < kHistogramBins - 1) {
+      if (by_histogram && (exact || last - low < kHistogramBins - 1)) {
         for (int x = first, end = std::min(last, low + bins - 1); x <= end; ++x) {
           const int k = histogram[x - low];
           sum += static_cast<double>(k) * x;
@@ -781,14 +806,13 @@ bool CentroidDetector::Measure(const ImageView& frame, const Blob& blob,
         const F8 fdy = Splat(static_cast<float>(dy));
         const F8 dy2 = fdy * fdy;
         const F8 py = fq0 + static_cast<float>(p2 * dy);
-        F8 dx = kLane + static_cast<float>(bu0 - c0.x()), pos = kLane;
-        const float count = static_cast<float>(bu1 - bu0 + 1);
+        F8 dx = kLane + static_cast<float>(bu0 - c0.x());
         // Groups of 8 with no pixel in the ring (outside its outer chord, or
         // within the inner one, with a margin far above the rounding of r^2)
         // would only add zeros: skipped.
         const double outer_half = std::sqrt(out2 - dy * dy) + 1e-3;
         const double inner_half = dy * dy < in2 ? std::sqrt(in2 - dy * dy) - 1e-3 : 0.0;
-        for (int u = bu0; u <= bu1; u += 8, dx += 8.0f, pos += 8.0f) {
+        for (int u = bu0; u <= bu1; u += 8, dx += 8.0f) {
           const double first = u - c0.x(), last = first + 7;
           if (last < -outer_half || first > outer_half ||
               (first > -inner_half && last < inner_half)) {
@@ -796,7 +820,8 @@ bool CentroidDetector::Measure(const ImageView& frame, const Blob& blob,
           }
           const F8 r2 = dx * dx + dy2;
           const F8 x = Load8(row, u, width, ref);
-          I8 keep = (pos < count) & (r2 > fin2) & (r2 <= fout2);
+          // (Lanes past bu1 are farther than ring_out: no count test.)
+          I8 keep = (r2 > fin2) & (r2 <= fout2);
           if (pass != 0) keep &= x - (py + fp1 * dx) <= cut;  // (the first pass keeps all)
           const F8 one = Select(keep, Splat(1.0f)), xk = Select(keep, x);
           const F8 dxk = Select(keep, dx), dyk = Select(keep, fdy);
@@ -1003,21 +1028,20 @@ bool CentroidDetector::Measure(const ImageView& frame, const Blob& blob,
         const Pixel* row = row_at(v);
         // The aperture's pixels of this row: a mask over its bounding square.
         const int ua = u0, ub = u1;
-        const float count = static_cast<float>(ub - ua + 1);
         const F8 fdy = Splat(static_cast<float>(dy));
         const F8 dy2 = fdy * fdy;
         const F8 py = fq0 + static_cast<float>(p2 * (v - c0.y()));
-        F8 dx = kLane + static_cast<float>(ua - c.x()), pos = kLane;
+        F8 dx = kLane + static_cast<float>(ua - c.x());
         F8 plane = py + fp1 * (kLane + static_cast<float>(ua - c0.x()));
         const F8 plane_step = fp1 * 8.0f;
         // Groups of 8 outside the aperture's chord: skipped (zeros only).
         const double half = std::sqrt(outer2 - dy * dy) + 1e-3;
-        for (int u = ua; u <= ub; u += 8, dx += 8.0f, pos += 8.0f, plane += plane_step) {
+        for (int u = ua; u <= ub; u += 8, dx += 8.0f, plane += plane_step) {
           const double first = u - c.x();
           if (first + 7 < -half || first > half) continue;
           const F8 j = Load8(row, u, width, ref) - plane;
           const F8 r2 = dx * dx + dy2;
-          const I8 in = (pos < count) & (r2 < fouter2);
+          const I8 in = r2 < fouter2;  // (lanes past ub are outside the circle)
           const F8 r = Sqrt(r2);
           F8 a = fouter - r;
           a = Clamp01(a);
