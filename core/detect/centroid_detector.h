@@ -13,8 +13,9 @@
 //     (uneven lighting). Threshold: level + max(threshold_sigmas * noise,
 //     min_threshold_dn).
 //  2. Runs and components in one pass over the image: each row is scanned
-//     for runs of pixels above the threshold (64-pixel blocks whose maximum
-//     is below it are skipped with a vectorised max), and each run is joined
+//     for runs of pixels above the threshold (each pixel against its tile's
+//     threshold through a per-pixel threshold row: bit masks of 64 pixels,
+//     dark 256-pixel spans skipped with one vectorised test), and each run is joined
 //     to the runs of the previous row that touch it (8-connectivity) by
 //     union-find on runs. A pass over the runs, not the image, then gives
 //     each blob its area, bounding box, peak, saturated-pixel count and
