@@ -15,7 +15,7 @@
 namespace sepadj {
 namespace {
 
-constexpr int kBlock = 64;  // pixels skipped at once when their maximum is below the threshold
+constexpr int kBlock = 64;           // pixels of one bit mask in the scan
 constexpr int kHistogramBins = 256;  // of a tile's background samples, above their minimum
 
 std::string Num(double x) {
@@ -24,108 +24,108 @@ std::string Num(double x) {
   return buffer;
 }
 
-// Whether any of n pixels is above t; written so that GCC vectorises it
-// (no early exit), with an AVX2 path for full 8-bit blocks.
+// The scan compares each pixel with a threshold row (the tile thresholds of
+// the current row of tiles, one per pixel): no per-tile bookkeeping in the
+// inner loop, and tiles do not cut runs.
+//
+// Bit i of the result: p[i] > t[i], for 64 pixels.
 template <class Pixel>
-inline bool AnyAbove(const Pixel* p, int n, int t) {
-  Pixel m = 0;
-  for (int i = 0; i < n; ++i) m = p[i] > m ? p[i] : m;
-  return m > t;
-}
+inline uint64_t AboveMask(const Pixel* p, const Pixel* t) {
 #if defined(__AVX2__)
-// Bit i set when p[i] > t, for a block of 64 pixels and 0 <= t < 255.
-inline uint64_t AboveMask(const uint8_t* p, int t) {
-  const __m256i threshold = _mm256_set1_epi8(static_cast<char>(t));
-  const __m256i a = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(p));
-  const __m256i b = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(p + 32));
-  const uint32_t low = ~static_cast<uint32_t>(
-      _mm256_movemask_epi8(_mm256_cmpeq_epi8(_mm256_max_epu8(a, threshold), threshold)));
-  const uint32_t high = ~static_cast<uint32_t>(
-      _mm256_movemask_epi8(_mm256_cmpeq_epi8(_mm256_max_epu8(b, threshold), threshold)));
-  return static_cast<uint64_t>(low) | (static_cast<uint64_t>(high) << 32);
-}
-template <>
-inline bool AnyAbove<uint8_t>(const uint8_t* p, int n, int t) {
-  if (n != kBlock || t >= 255) {
-    uint8_t m = 0;
-    for (int i = 0; i < n; ++i) m = p[i] > m ? p[i] : m;
-    return m > t;
-  }
-  const __m256i a = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(p));
-  const __m256i b = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(p + 32));
-  const __m256i threshold = _mm256_set1_epi8(static_cast<char>(t < 0 ? 0 : t));
-  const __m256i m = _mm256_max_epu8(_mm256_max_epu8(a, b), threshold);
-  // max(x, t) == t for every byte <=> no byte above t.
-  return _mm256_movemask_epi8(_mm256_cmpeq_epi8(m, threshold)) != -1 || t < 0;
-}
-#endif
-
-// Whether any of n pixels is above t, for long dark spans: one running
-// maximum (GCC vectorises it; AVX2 by hand for 8 bits, 64 at a time).
-constexpr int kSpanTiles = 4;
-template <class Pixel>
-inline bool AnyAboveSpan(const Pixel* p, int n, int t) {
-  if (t < 0) return n > 0;
-  if (t >= std::numeric_limits<Pixel>::max()) return false;
-#if defined(__AVX2__)
-  if constexpr (std::is_same_v<Pixel, uint8_t>) {
-    __m256i m = _mm256_setzero_si256();
-    int i = 0;
-    for (; i + 64 <= n; i += 64) {
-      m = _mm256_max_epu8(m, _mm256_loadu_si256(reinterpret_cast<const __m256i*>(p + i)));
-      m = _mm256_max_epu8(m, _mm256_loadu_si256(reinterpret_cast<const __m256i*>(p + i + 32)));
-    }
-    const __m256i threshold = _mm256_set1_epi8(static_cast<char>(t));
-    const bool above =
-        _mm256_movemask_epi8(_mm256_cmpeq_epi8(_mm256_max_epu8(m, threshold), threshold)) != -1;
-    if (above) return true;
-    for (; i < n; ++i) {
-      if (p[i] > t) return true;
-    }
-    return false;
-  }
-#endif
-  Pixel m = 0;
-  for (int i = 0; i < n; ++i) m = p[i] > m ? p[i] : m;
-  return m > t;
-}
-
-// sum_{x=a}^{b} x^k for k = 1, 2, 3 (polynomial identities, valid for any integers).
-inline double Sum1(double n) { return n * (n + 1) / 2; }
-inline double Sum2(double n) { return n * (n + 1) * (2 * n + 1) / 6; }
-inline double Sum3(double n) { return Sum1(n) * Sum1(n); }
-
-// Median of 9 by the exchange network of Paeth (Graphics Gems), else
-// nth_element.
-float Median(float* begin, float* end) {
-  if (end - begin == 9) {
-    float* p = begin;
-    auto sort2 = [](float& a, float& b) {  // branch-free (minss, maxss)
-      const float lo = std::min(a, b), hi = std::max(a, b);
-      a = lo;
-      b = hi;
+  auto load = [](const Pixel* q) {
+    return _mm256_loadu_si256(reinterpret_cast<const __m256i*>(q));
+  };
+  const __m256i zero = _mm256_setzero_si256();
+  if constexpr (sizeof(Pixel) == 1) {
+    // p > t <=> the saturating difference p - t is not 0.
+    const __m256i a = _mm256_subs_epu8(load(p), load(t));
+    const __m256i b = _mm256_subs_epu8(load(p + 32), load(t + 32));
+    const uint32_t low = ~static_cast<uint32_t>(_mm256_movemask_epi8(_mm256_cmpeq_epi8(a, zero)));
+    const uint32_t high = ~static_cast<uint32_t>(_mm256_movemask_epi8(_mm256_cmpeq_epi8(b, zero)));
+    return static_cast<uint64_t>(low) | (static_cast<uint64_t>(high) << 32);
+  } else {
+    auto half = [&](const Pixel* q, const Pixel* r) {  // 32 pixels
+      const __m256i a = _mm256_cmpeq_epi16(_mm256_subs_epu16(load(q), load(r)), zero);
+      const __m256i b = _mm256_cmpeq_epi16(_mm256_subs_epu16(load(q + 16), load(r + 16)), zero);
+      // Words to bytes (in-lane pack), then the 64-bit quarters back in order.
+      const __m256i packed = _mm256_permute4x64_epi64(_mm256_packs_epi16(a, b), 0xD8);
+      return ~static_cast<uint32_t>(_mm256_movemask_epi8(packed));
     };
-    sort2(p[1], p[2]);
-    sort2(p[4], p[5]);
-    sort2(p[7], p[8]);
-    sort2(p[0], p[1]);
-    sort2(p[3], p[4]);
-    sort2(p[6], p[7]);
-    sort2(p[1], p[2]);
-    sort2(p[4], p[5]);
-    sort2(p[7], p[8]);
-    sort2(p[0], p[3]);
-    sort2(p[5], p[8]);
-    sort2(p[4], p[7]);
-    sort2(p[3], p[6]);
-    sort2(p[1], p[4]);
-    sort2(p[2], p[5]);
-    sort2(p[4], p[7]);
-    sort2(p[4], p[2]);
-    sort2(p[6], p[4]);
-    sort2(p[4], p[2]);
-    return p[4];
+    return static_cast<uint64_t>(half(p, t)) | (static_cast<uint64_t>(half(p + 32, t + 32)) << 32);
   }
+#else
+  uint64_t mask = 0;
+  for (int i = 0; i < 64; ++i) mask |= static_cast<uint64_t>(p[i] > t[i]) << i;
+  return mask;
+#endif
+}
+
+// Whether any of 256 pixels is above its threshold (dark spans skipped at
+// once).
+template <class Pixel>
+inline bool AnyAbove256(const Pixel* p, const Pixel* t) {
+#if defined(__AVX2__)
+  auto load = [](const Pixel* q) {
+    return _mm256_loadu_si256(reinterpret_cast<const __m256i*>(q));
+  };
+  constexpr int kLanes = 32 / sizeof(Pixel);
+  __m256i any = _mm256_setzero_si256();
+  for (int i = 0; i < 256; i += 2 * kLanes) {
+    const __m256i a = sizeof(Pixel) == 1 ? _mm256_subs_epu8(load(p + i), load(t + i))
+                                         : _mm256_subs_epu16(load(p + i), load(t + i));
+    const __m256i b = sizeof(Pixel) == 1
+                          ? _mm256_subs_epu8(load(p + i + kLanes), load(t + i + kLanes))
+                          : _mm256_subs_epu16(load(p + i + kLanes), load(t + i + kLanes));
+    any = _mm256_or_si256(any, _mm256_or_si256(a, b));
+  }
+  return !_mm256_testz_si256(any, any);
+#else
+  bool any = false;
+  for (int i = 0; i < 256; ++i) any |= p[i] > t[i];
+  return any;
+#endif
+}
+
+// sum_{x=0}^{n} x^k for k = 1, 2 (polynomial identities, valid for any
+// integer n; exact).
+inline int64_t Sum1(int64_t n) { return n * (n + 1) / 2; }
+inline int64_t Sum2(int64_t n) { return n * (n + 1) * (2 * n + 1) / 6; }
+
+// Median of 9 by the exchange network of Paeth (Graphics Gems), for floats
+// or 8 float lanes at once (branch-free: minps, maxps).
+using MedianF8 = float __attribute__((vector_size(32)));
+template <class T>
+T Median9(T* p) {
+  auto sort2 = [](T& a, T& b) {
+    const T lo = b < a ? b : a, hi = a < b ? b : a;
+    a = lo;
+    b = hi;
+  };
+  sort2(p[1], p[2]);
+  sort2(p[4], p[5]);
+  sort2(p[7], p[8]);
+  sort2(p[0], p[1]);
+  sort2(p[3], p[4]);
+  sort2(p[6], p[7]);
+  sort2(p[1], p[2]);
+  sort2(p[4], p[5]);
+  sort2(p[7], p[8]);
+  sort2(p[0], p[3]);
+  sort2(p[5], p[8]);
+  sort2(p[4], p[7]);
+  sort2(p[3], p[6]);
+  sort2(p[1], p[4]);
+  sort2(p[2], p[5]);
+  sort2(p[4], p[7]);
+  sort2(p[4], p[2]);
+  sort2(p[6], p[4]);
+  sort2(p[4], p[2]);
+  return p[4];
+}
+
+// Median of n floats: the network for 9, else nth_element.
+float Median(float* begin, float* end) {
+  if (end - begin == 9) return Median9(begin);
   float* mid = begin + (end - begin) / 2;
   std::nth_element(begin, mid, end);
   return *mid;
@@ -216,6 +216,7 @@ CentroidDetector::CentroidDetector(const DetectorOptions& options, int width, in
   tile_scratch_.resize(2 * tiles + 32);
   const int per_side = (options.tile_px + options.background_step - 1) / options.background_step;
   samples_.resize(static_cast<size_t>(per_side) * per_side + 1);
+  threshold_row_.resize(2 * (static_cast<size_t>(width) + kBlock));
   runs_.resize(options.max_runs);
   run_blob_.resize(options.max_runs);
   run_next_.resize(options.max_runs);
@@ -256,17 +257,13 @@ void CentroidDetector::EstimateBackground(const ImageView& frame) {
   const size_t tiles = tile_level_.size();
   float* raw_level = tile_scratch_.data();
   float* raw_noise = raw_level + tiles;
+  int32_t value_part[4][kHistogramBins] = {};  // Mono8
   for (int ty = 0; ty < tiles_y_; ++ty) {
     for (int tx = 0; tx < tiles_x_; ++tx) {
       const int u0 = tx * tile, u1 = std::min(width_, u0 + tile);
       const int v0 = ty * tile, v1 = std::min(height_, v0 + tile);
       const int su = u0 + std::min(step / 2, u1 - u0 - 1),
                 sv = v0 + std::min(step / 2, v1 - v0 - 1);
-      int n = 0;
-      for (int v = sv; v < v1; v += step) {
-        const Pixel* row = reinterpret_cast<const Pixel*>(frame.data + v * frame.stride_bytes);
-        for (int u = su; u < u1; u += step) samples_[n++] = row[u];
-      }
       // Median, a robust sigma from the lower half (median minus its 16th
       // percentile: targets and glints only ever add to the upper half),
       // then mean and std of the samples within 4 robust sigma of the median.
@@ -276,18 +273,63 @@ void CentroidDetector::EstimateBackground(const ImageView& frame) {
       // its first kHistogramBins - 1 bins (background noise always does; a
       // brighter pixel only lands in the last bin, above all of them): the
       // same figures as by selection, without sorting. Otherwise selection.
+      // Mono8: the histogram holds every value (`exact`), never selection.
+      //
+      // Four partial histograms, so that runs of equal samples (the noise is
+      // a few DN) do not wait for each other's increments; only the bins up
+      // to the largest sample are used.
+      int n = 0, low = std::numeric_limits<Pixel>::max(), high = 0;
+      constexpr bool exact = sizeof(Pixel) == 1;
       uint16_t* smp = samples_.data();
+      int32_t histogram[kHistogramBins];
+      int bins = 0;
+      if constexpr (exact) {
+        // Straight into histograms of the values (kept zero between tiles).
+        for (int v = sv; v < v1; v += step) {
+          const Pixel* row = reinterpret_cast<const Pixel*>(frame.data + v * frame.stride_bytes);
+          for (int u = su; u < u1; u += step, ++n) {
+            const int x = row[u];
+            ++value_part[n & 3][x];
+            low = std::min(low, x);
+            high = std::max(high, x);
+          }
+        }
+        bins = high - low + 1;
+        for (int k = 0; k < bins; ++k) {
+          auto& h = value_part;
+          const int x = low + k;
+          histogram[k] = (h[0][x] + h[1][x]) + (h[2][x] + h[3][x]);
+          h[0][x] = h[1][x] = h[2][x] = h[3][x] = 0;
+        }
+      } else {
+        for (int v = sv; v < v1; v += step) {
+          const Pixel* row = reinterpret_cast<const Pixel*>(frame.data + v * frame.stride_bytes);
+          for (int u = su; u < u1; u += step) {
+            const int x = row[u];
+            samples_[n++] = static_cast<uint16_t>(x);
+            low = std::min(low, x);
+            high = std::max(high, x);
+          }
+        }
+        bins = std::min(high - low, kHistogramBins - 1) + 1;
+        int32_t part[4][kHistogramBins];
+        for (auto& h : part) std::fill(h, h + bins, 0);
+        int i4 = 0;
+        for (; i4 + 4 <= n; i4 += 4) {
+          for (int k = 0; k < 4; ++k) ++part[k][std::min(smp[i4 + k] - low, kHistogramBins - 1)];
+        }
+        for (; i4 < n; ++i4) ++part[0][std::min(smp[i4] - low, kHistogramBins - 1)];
+        for (int k = 0; k < bins; ++k)
+          histogram[k] = (part[0][k] + part[1][k]) + (part[2][k] + part[3][k]);
+      }
       const int k16 = (n * 16) / 100;
-      int low = smp[0];
-      for (int i = 1; i < n; ++i) low = std::min<int>(low, smp[i]);
-      int32_t histogram[kHistogramBins] = {};
-      for (int i = 0; i < n; ++i) ++histogram[std::min(smp[i] - low, kHistogramBins - 1)];
+      // (The order statistics below stop at the last filled bin, < bins.)
       int median = 0, p16 = 0, bin = 0, below = 0;
       while (below + histogram[bin] <= k16) below += histogram[bin++];
       p16 = low + bin;
       while (below + histogram[bin] <= n / 2) below += histogram[bin++];
       median = low + bin;
-      const bool by_histogram = bin < kHistogramBins - 1;
+      const bool by_histogram = exact || bin < kHistogramBins - 1;
       if (!by_histogram) {
         std::nth_element(smp, smp + n / 2, smp + n);
         median = smp[n / 2];
@@ -301,8 +343,8 @@ void CentroidDetector::EstimateBackground(const ImageView& frame) {
       int count = 0;
       const int first = std::max(low, static_cast<int>(std::ceil(lo)));
       const int last = static_cast<int>(std::floor(hi));
-      if (by_histogram && last - low < kHistogramBins - 1) {
-        for (int x = first; x <= last; ++x) {
+      if (by_histogram && (exact || last - low < kHistogramBins - 1)) {
+        for (int x = first, end = std::min(last, low + bins - 1); x <= end; ++x) {
           const int k = histogram[x - low];
           sum += static_cast<double>(k) * x;
           sum2 += static_cast<double>(k) * x * x;
@@ -327,9 +369,34 @@ void CentroidDetector::EstimateBackground(const ImageView& frame) {
   }
   // 3x3 median over the tiles (a tile filled by a large target takes its
   // neighbours' values).
+  // Interior tiles 8 at a time (the same exchange network in vector lanes;
+  // the last group of a row overlaps the one before), the border one by one.
+  const bool vector_median = tiles_x_ >= 10 && tiles_y_ >= 3;
+  if (vector_median) {
+    for (int which = 0; which < 2; ++which) {
+      const float* raw = which == 0 ? raw_level : raw_noise;
+      float* out = (which == 0 ? tile_level_ : tile_noise_).data();
+      for (int ty = 1; ty + 1 < tiles_y_; ++ty) {
+        for (int tx = 1;; tx = std::min(tx + 8, tiles_x_ - 9)) {
+          MedianF8 w[9];
+          for (int dy = -1; dy <= 1; ++dy) {
+            for (int dx = -1; dx <= 1; ++dx) {
+              std::memcpy(&w[(dy + 1) * 3 + dx + 1],
+                          raw + static_cast<size_t>(ty + dy) * tiles_x_ + tx + dx,
+                          sizeof(MedianF8));
+            }
+          }
+          const MedianF8 m = Median9(w);
+          std::memcpy(out + static_cast<size_t>(ty) * tiles_x_ + tx, &m, sizeof m);
+          if (tx == tiles_x_ - 9) break;
+        }
+      }
+    }
+  }
   float window[9];
   for (int ty = 0; ty < tiles_y_; ++ty) {
     for (int tx = 0; tx < tiles_x_; ++tx) {
+      if (vector_median && ty > 0 && ty + 1 < tiles_y_ && tx > 0 && tx + 1 < tiles_x_) continue;
       for (int which = 0; which < 2; ++which) {
         const float* raw = which == 0 ? raw_level : raw_noise;
         int n = 0;
@@ -381,17 +448,38 @@ bool CentroidDetector::ScanRuns(const ImageView& frame, int u0, int v0, int u1, 
     }
     return i;
   };
-  int prev_begin = 0, prev_end = 0;
+  // The threshold row: pixel u of a row of tiles against thr[u] (its tile's
+  // integer threshold: pixel > threshold <=> pixel > floor(threshold); the
+  // thresholds are >= 0, the level being a mean of pixel values and the
+  // step >= 0). Filled for [u0, u1 + kBlock) whenever the row of tiles
+  // changes; past the frame's width it never lets a pixel through.
+  Pixel* thr = reinterpret_cast<Pixel*>(threshold_row_.data());
+  constexpr int kPixelMax = std::numeric_limits<Pixel>::max();
   const int tile = options_.tile_px;
+  const int fill_end = std::min(u1 + kBlock, width_ + kBlock);
+  int thr_tile_row = -1;
+  const int max_value = frame.MaxValue();
+  int prev_begin = 0, prev_end = 0;
   for (int v = v0; v <= v1; ++v) {
     const Pixel* row = reinterpret_cast<const Pixel*>(frame.data + v * frame.stride_bytes);
-    const int32_t* thresholds =
-        tile_threshold_int_.data() + static_cast<size_t>(v / tile) * tiles_x_;
+    if (v / tile != thr_tile_row) {
+      thr_tile_row = v / tile;
+      const int32_t* thresholds =
+          tile_threshold_int_.data() + static_cast<size_t>(thr_tile_row) * tiles_x_;
+      for (int u = u0; u < fill_end;) {
+        const int tx = u / tile;
+        const int end = std::min(fill_end, (tx + 1) * tile);
+        const Pixel value =
+            tx < tiles_x_ ? static_cast<Pixel>(std::clamp<int32_t>(thresholds[tx], 0, kPixelMax))
+                          : static_cast<Pixel>(kPixelMax);
+        std::fill(thr + u, thr + end, value);
+        u = end;
+      }
+    }
     const int cur_begin = run_count_;
     int p = prev_begin;  // first previous-row run that may touch the next run
     bool open = false;
-    int start = 0, peak = 0, peak_x = 0, saturated = 0;
-    const int max_value = frame.MaxValue();
+    int start = 0, peak = 0, saturated = 0;
     bool ok = true;
     auto close = [&](int end) {
       if (run_count_ == capacity) {
@@ -399,7 +487,7 @@ bool CentroidDetector::ScanRuns(const ImageView& frame, int u0, int v0, int u1, 
         return;
       }
       const int32_t id = run_count_++;
-      runs[id] = Run{v, start, end, id, peak, peak_x, saturated};
+      runs[id] = Run{v, start, end, id, peak, saturated};
       while (p < prev_end && runs[p].x1 + 1 < start) ++p;
       for (int q = p; q < prev_end && runs[q].x0 <= end + 1; ++q) {
         const int32_t a = find(q), b = find(id);
@@ -413,91 +501,52 @@ bool CentroidDetector::ScanRuns(const ImageView& frame, int u0, int v0, int u1, 
       }
       open = false;
     };
-    // One threshold per tile: segments walk the tiles without a division.
-    for (int s = u0, tx = u0 / tile; s <= u1 && ok; ++tx) {
-      // Dark spans first: kSpanTiles whole tiles at a time with nothing
-      // above the smallest of their thresholds (and no run open) are
-      // skipped with one vectorised maximum.
-      if (!open && s == tx * tile) {
-        while (tx + kSpanTiles <= tiles_x_ && s + kSpanTiles * tile - 1 <= u1) {
-          int t_min = thresholds[tx];
-          for (int k = 1; k < kSpanTiles; ++k) t_min = std::min(t_min, thresholds[tx + k]);
-          if (AnyAboveSpan(row + s, kSpanTiles * tile, t_min)) break;
-          s += kSpanTiles * tile;
-          tx += kSpanTiles;
-        }
-        if (s > u1) break;
+    int checked = u0;  // [.., checked) was tested as one dark span and failed
+    for (int b = u0; b <= u1 && ok;) {
+      // Dark spans of 4 blocks, no run open: one test.
+      if (!open && b >= checked) {
+        while (b + 4 * kBlock - 1 <= u1 && !AnyAbove256(row + b, thr + b)) b += 4 * kBlock;
+        if (b > u1) break;
+        checked = b + 4 * kBlock;
       }
-      const int seg_end = std::min(u1, (tx + 1) * tile - 1);
-      const int t = thresholds[tx];
-      for (int b = s; b <= seg_end && ok;) {
-        const int n = std::min(kBlock, seg_end - b + 1);
-        if (!AnyAbove(row + b, n, t)) {
-          if (open) close(b - 1);
-          b += n;
-          continue;
-        }
-#if defined(__AVX2__)
-        if constexpr (std::is_same_v<Pixel, uint8_t>) {
-          if (n == kBlock && t >= 0 && t < 255) {
-            // Runs from the block's bit mask of pixels above the threshold:
-            // only the pixels of runs are touched one by one.
-            const uint64_t mask = AboveMask(row + b, t);
-            auto extend = [&](int from, int to) {  // pixels [from, to) of an open run
-              for (int u = from; u < to; ++u) {
-                const int x = row[u];
-                if (x > peak) {
-                  peak = x;
-                  peak_x = u;
-                }
-                saturated += x >= max_value;
-              }
-            };
-            int i = 0;
-            while (i < kBlock && ok) {
-              if (open) {
-                const uint64_t below = ~mask >> i;
-                const int length = below == 0 ? kBlock - i : __builtin_ctzll(below);
-                extend(b + i, b + i + length);
-                i += length;
-                if (i < kBlock) close(b + i - 1);
-              } else {
-                const uint64_t above = mask >> i;
-                if (above == 0) break;
-                i += __builtin_ctzll(above);
-                open = true;
-                start = b + i;
-                peak = -1;
-                saturated = 0;
-              }
-            }
-            b += n;
-            continue;
-          }
-        }
-#endif
-        for (int u = b; u < b + n; ++u) {
-          const int x = row[u];
-          if (x > t) {
-            if (!open) {
-              open = true;
-              start = u;
-              peak = x;
-              peak_x = u;
-              saturated = 0;
-            } else if (x > peak) {
-              peak = x;
-              peak_x = u;
-            }
-            saturated += x >= max_value;
-          } else if (open) {
-            close(u - 1);
-            if (!ok) break;
-          }
-        }
+      const int n = std::min(kBlock, u1 - b + 1);
+      uint64_t mask = 0;
+      if (b + kBlock <= width_) {
+        mask = AboveMask(row + b, thr + b);
+        if (n < kBlock) mask &= (uint64_t{1} << n) - 1;
+      } else {
+        for (int i = 0; i < n; ++i) mask |= static_cast<uint64_t>(row[b + i] > thr[b + i]) << i;
+      }
+      if (mask == 0) {
+        if (open) close(b - 1);
         b += n;
+        continue;
       }
-      s = seg_end + 1;
+      // Runs from the block's bit mask: only the pixels of runs are read
+      // one by one.
+      int i = 0;
+      while (i < n && ok) {
+        if (open) {
+          const uint64_t below = ~mask >> i;
+          const int length = below == 0 ? kBlock - i : __builtin_ctzll(below);
+          for (int u = b + i; u < b + i + length; ++u) {
+            const int x = row[u];
+            peak = std::max(peak, x);
+            saturated += x >= max_value;
+          }
+          i += length;
+          if (i < n) close(b + i - 1);
+        } else {
+          const uint64_t above = mask >> i;
+          if (above == 0) break;
+          i += __builtin_ctzll(above);
+          open = true;
+          start = b + i;
+          peak = 0;
+          saturated = 0;
+        }
+      }
+      b += n;
     }
     if (open && ok) close(u1);
     if (!ok) return false;
@@ -549,23 +598,18 @@ void CentroidDetector::LabelBlobs() {
     blob.x0 = std::min(blob.x0, run.x0);
     blob.x1 = std::max(blob.x1, run.x1);
     blob.y1 = std::max(blob.y1, run.y);
-    if (run.peak > blob.peak) {
-      blob.peak = run.peak;
-      blob.peak_x = run.peak_x;
-      blob.peak_y = run.y;
-    }
+    blob.peak = std::max(blob.peak, run.peak);
     blob.saturated += run.saturated;
-    const double a = run.x0 - blob.ox, e = run.x1 - blob.ox, y = run.y - blob.oy;
-    const double s1 = Sum1(e) - Sum1(a - 1), s2 = Sum2(e) - Sum2(a - 1), s3 = Sum3(e) - Sum3(a - 1);
-    blob.m[0] += s1;
-    blob.m[1] += n * y;
-    blob.m[2] += s2;
-    blob.m[3] += y * s1;
-    blob.m[4] += n * y * y;
-    blob.m[5] += s3;
-    blob.m[6] += y * s2;
-    blob.m[7] += y * y * s1;
-    blob.m[8] += n * y * y * y;
+    // Exact in 64-bit integers (|x|, |y| < 65536 about the blob's first pixel).
+    const int64_t a = run.x0 - static_cast<int64_t>(blob.ox),
+                  e = run.x1 - static_cast<int64_t>(blob.ox);
+    const int64_t y = run.y - static_cast<int64_t>(blob.oy);
+    const int64_t s1 = Sum1(e) - Sum1(a - 1), s2 = Sum2(e) - Sum2(a - 1);
+    blob.m[0] += static_cast<double>(s1);
+    blob.m[1] += static_cast<double>(n * y);
+    blob.m[2] += static_cast<double>(s2);
+    blob.m[3] += static_cast<double>(y * s1);
+    blob.m[4] += static_cast<double>(n * y * y);
   }
 }
 
@@ -574,43 +618,54 @@ namespace {
 struct Shape {
   Eigen::Vector2d centroid;
   double aspect = 1, fill = 1, asymmetry = 0;
-  double l1 = 1, l2 = 1, theta = 0;  // principal variances and the angle of the first axis
+  double l1 = 1, l2 = 1;      // principal variances
+  double cos1 = 1, sin1 = 0;  // direction of the first axis
 };
 
 // Shape of a blob from its (weighted) moment sums about an origin:
-// [x, y, xx, xy, yy, xxx, xxy, xyy, yyy]; `pixel_variance` is 1/12 for a
-// binary blob (each pixel a unit square), 0 for an intensity image.
-Shape MomentShape(double area, const std::array<double, 9>& m, double pixel_variance) {
+// [x, y, xx, xy, yy] and, when `third` (the asymmetry), [xxx, xxy, xyy,
+// yyy]; `pixel_variance` is 1/12 for a binary blob (each pixel a unit
+// square), 0 for an intensity image. No transcendental calls: the axis from
+// the half-angle formulas of theta = atan2(2 cxy, cxx - cyy) / 2 (its sign
+// does not matter: the asymmetry is even in each axis).
+Shape MomentShape(double area, const double* m, double pixel_variance, bool third) {
   const double ia = 1.0 / area;
   const double mx = m[0] * ia, my = m[1] * ia;
   const double exx = m[2] * ia, exy = m[3] * ia, eyy = m[4] * ia;
   // Each pixel is a unit square: its own extent adds 1/12 to the variances.
   const double cxx = exx - mx * mx + pixel_variance, cyy = eyy - my * my + pixel_variance;
   const double cxy = exy - mx * my;
-  const double m30 = m[5] * ia - 3 * mx * exx + 2 * mx * mx * mx;
-  const double m21 = m[6] * ia - 2 * mx * exy - my * exx + 2 * mx * mx * my;
-  const double m12 = m[7] * ia - 2 * my * exy - mx * eyy + 2 * my * my * mx;
-  const double m03 = m[8] * ia - 3 * my * eyy + 2 * my * my * my;
-  const double half_trace = 0.5 * (cxx + cyy);
-  const double root = std::sqrt(0.25 * (cxx - cyy) * (cxx - cyy) + cxy * cxy);
+  const double half_trace = 0.5 * (cxx + cyy), half_difference = 0.5 * (cxx - cyy);
+  const double root = std::sqrt(half_difference * half_difference + cxy * cxy);
   const double l1 = half_trace + root, l2 = std::max(half_trace - root, 1e-12);
-  const double theta = 0.5 * std::atan2(2 * cxy, cxx - cyy);
-  const double c = std::cos(theta), s = std::sin(theta);
-  const double g1 = c * c * c * m30 + 3 * c * c * s * m21 + 3 * c * s * s * m12 + s * s * s * m03;
-  const double g2 = -s * s * s * m30 + 3 * s * s * c * m21 - 3 * s * c * c * m12 + c * c * c * m03;
   Shape shape;
   shape.centroid = {mx, my};
   shape.aspect = std::sqrt(l1 / l2);
   shape.l1 = l1;
   shape.l2 = l2;
-  shape.theta = theta;
   shape.fill = area / (4 * std::numbers::pi * std::sqrt(l1 * l2));
-  shape.asymmetry = std::hypot(g1 / std::pow(l1, 1.5), g2 / std::pow(l2, 1.5));
+  if (root > 0) {
+    const double cos2 = std::clamp(half_difference / root, -1.0, 1.0);  // cos 2 theta
+    shape.cos1 = std::sqrt(0.5 * (1 + cos2));
+    shape.sin1 = std::copysign(std::sqrt(0.5 * (1 - cos2)), cxy);
+  }
+  if (third) {
+    const double m30 = m[5] * ia - 3 * mx * exx + 2 * mx * mx * mx;
+    const double m21 = m[6] * ia - 2 * mx * exy - my * exx + 2 * mx * mx * my;
+    const double m12 = m[7] * ia - 2 * my * exy - mx * eyy + 2 * my * my * mx;
+    const double m03 = m[8] * ia - 3 * my * eyy + 2 * my * my * my;
+    const double c = shape.cos1, s = shape.sin1;
+    const double g1 = c * c * c * m30 + 3 * c * c * s * m21 + 3 * c * s * s * m12 + s * s * s * m03;
+    const double g2 =
+        -s * s * s * m30 + 3 * s * s * c * m21 - 3 * s * c * c * m12 + c * c * c * m03;
+    const double a1 = g1 / (l1 * std::sqrt(l1)), a2 = g2 / (l2 * std::sqrt(l2));
+    shape.asymmetry = std::sqrt(a1 * a1 + a2 * a2);
+  }
   return shape;
 }
 
-Shape BlobShape(double area, const std::array<double, 9>& m, double ox, double oy) {
-  Shape shape = MomentShape(area, m, 1.0 / 12);
+Shape BlobShape(double area, const std::array<double, 5>& m, double ox, double oy) {
+  Shape shape = MomentShape(area, m.data(), 1.0 / 12, false);
   shape.centroid += Eigen::Vector2d(ox, oy);
   return shape;
 }
@@ -637,6 +692,15 @@ inline double Total(F8 v) {
 #endif
 }
 inline F8 Select(I8 mask, F8 a) { return mask ? a : F8{}; }
+// min(max(a, 0), 1) for a not NaN.
+inline F8 Clamp01(F8 a) {
+#if defined(__AVX__)
+  return _mm256_min_ps(_mm256_max_ps(a, F8{}), F8{} + 1.0f);
+#else
+  a = a > 1.0f ? F8{} + 1.0f : a;
+  return a < 0.0f ? F8{} : a;
+#endif
+}
 inline F8 Sqrt(F8 x) {
 #if defined(__AVX__)
   return _mm256_sqrt_ps(x);
@@ -653,6 +717,24 @@ using U16x8 = uint16_t __attribute__((vector_size(16)));
 // past their segment.
 template <class Pixel>
 inline F8 Load8(const Pixel* row, int u, int width, float ref) {
+#if defined(__AVX2__)
+  // Straight from the row into the widening conversion (GCC 12 converts
+  // 8-bit lanes to float one by one otherwise).
+  __m128i q;
+  if (u + 8 <= width) [[likely]] {
+    q = sizeof(Pixel) == 1 ? _mm_loadl_epi64(reinterpret_cast<const __m128i*>(row + u))
+                           : _mm_loadu_si128(reinterpret_cast<const __m128i*>(row + u));
+  } else {
+    alignas(16) Pixel p[16 / sizeof(Pixel)] = {};
+    for (int i = 0; u + i < width; ++i) p[i] = row[u + i];
+    q = _mm_load_si128(reinterpret_cast<const __m128i*>(p));
+  }
+  if constexpr (std::is_same_v<Pixel, uint8_t>) {
+    return _mm256_cvtepi32_ps(_mm256_cvtepu8_epi32(q)) - ref;
+  } else {
+    return _mm256_cvtepi32_ps(_mm256_cvtepu16_epi32(q)) - ref;
+  }
+#else
   using P8 = std::conditional_t<std::is_same_v<Pixel, uint8_t>, U8x8, U16x8>;
   static_assert(sizeof(P8) == 8 * sizeof(Pixel));
   P8 p;
@@ -662,17 +744,6 @@ inline F8 Load8(const Pixel* row, int u, int width, float ref) {
     p = P8{};
     for (int i = 0; u + i < width; ++i) p[i] = row[u + i];
   }
-#if defined(__AVX2__)
-  // (GCC 12 converts 8-bit lanes to float one by one otherwise.)
-  __m128i q;
-  if constexpr (std::is_same_v<Pixel, uint8_t>) {
-    q = _mm_loadl_epi64(reinterpret_cast<const __m128i*>(&p));
-    return _mm256_cvtepi32_ps(_mm256_cvtepu8_epi32(q)) - ref;
-  } else {
-    q = _mm_loadu_si128(reinterpret_cast<const __m128i*>(&p));
-    return _mm256_cvtepi32_ps(_mm256_cvtepu16_epi32(q)) - ref;
-  }
-#else
   return __builtin_convertvector(__builtin_convertvector(p, I8), F8) - ref;
 #endif
 }
@@ -735,15 +806,25 @@ bool CentroidDetector::Measure(const ImageView& frame, const Blob& blob,
         const F8 fdy = Splat(static_cast<float>(dy));
         const F8 dy2 = fdy * fdy;
         const F8 py = fq0 + static_cast<float>(p2 * dy);
-        F8 dx = kLane + static_cast<float>(bu0 - c0.x()), pos = kLane;
-        const float count = static_cast<float>(bu1 - bu0 + 1);
-        for (int u = bu0; u <= bu1; u += 8, dx += 8.0f, pos += 8.0f) {
+        F8 dx = kLane + static_cast<float>(bu0 - c0.x());
+        // Groups of 8 with no pixel in the ring (outside its outer chord, or
+        // within the inner one, with a margin far above the rounding of r^2)
+        // would only add zeros: skipped.
+        const double outer_half = std::sqrt(out2 - dy * dy) + 1e-3;
+        const double inner_half = dy * dy < in2 ? std::sqrt(in2 - dy * dy) - 1e-3 : 0.0;
+        for (int u = bu0; u <= bu1; u += 8, dx += 8.0f) {
+          const double first = u - c0.x(), last = first + 7;
+          if (last < -outer_half || first > outer_half ||
+              (first > -inner_half && last < inner_half)) {
+            continue;
+          }
           const F8 r2 = dx * dx + dy2;
           const F8 x = Load8(row, u, width, ref);
-          const I8 keep =
-              (pos < count) & (r2 > fin2) & (r2 <= fout2) & (x - (py + fp1 * dx) <= cut);
+          // (Lanes past bu1 are farther than ring_out: no count test.)
+          I8 keep = (r2 > fin2) & (r2 <= fout2);
+          if (pass != 0) keep &= x - (py + fp1 * dx) <= cut;  // (the first pass keeps all)
           const F8 one = Select(keep, Splat(1.0f)), xk = Select(keep, x);
-          const F8 dxk = one * dx, dyk = one * fdy;
+          const F8 dxk = Select(keep, dx), dyk = Select(keep, fdy);
           n += one;
           sx += dxk;
           sy += dyk;
@@ -792,6 +873,15 @@ bool CentroidDetector::Measure(const ImageView& frame, const Blob& blob,
   const F8 fq0 = Splat(static_cast<float>(q0)), fp1 = Splat(static_cast<float>(p1));
   const F8 fnoise2 = Splat(static_cast<float>(noise2));
   const float fshot = static_cast<float>(shot);
+  // The aperture (see below): its first pass, about c0, runs with the
+  // symmetry's moments when there is a second one.
+  const bool squared = options_.weighting == CentroidWeighting::kSquared;
+  const double inner = radius - 0.5, outer = radius + 0.5;
+  const double inner2 = inner * inner, outer2 = outer * outer;
+  const float finner2 = static_cast<float>(inner2), fouter2 = static_cast<float>(outer2);
+  const float fouter = static_cast<float>(outer);
+  const bool first_aperture_merged = options_.centroid_iterations > 1;
+  F8 first_s0{}, first_sx{}, first_sy{};
   {
     // Symmetry: third moments of J over the blob re-thresholded against the
     // local background plane: the pixels of its bounding box (grown by 2)
@@ -824,7 +914,7 @@ bool CentroidDetector::Measure(const ImageView& frame, const Blob& blob,
       }
     };
     F8 sj{}, m0{}, m1{}, m2{}, m3{}, m4{}, m5{}, m6{}, m7{}, m8{};
-    for_box([&](F8 dx, F8 dy, F8 j, I8 mask) {
+    auto moments = [&](F8 dx, F8 dy, F8 j, I8 mask) {
       const F8 jm = Select(mask, j);
       const F8 jx = jm * dx, jy = jm * dy;
       sj += jm;
@@ -837,7 +927,54 @@ bool CentroidDetector::Measure(const ImageView& frame, const Blob& blob,
       m6 += jx * dx * dy;
       m7 += jx * dy * dy;
       m8 += jy * dy * dy;
-    });
+    };
+    if (first_aperture_merged) {
+      // One pass over the box and the first aperture's square (both about
+      // c0, nearly the same pixels): J once for both.
+      const int au0 = static_cast<int>(std::floor(c0.x() - outer)),
+                au1 = static_cast<int>(std::ceil(c0.x() + outer));
+      const int av0 = static_cast<int>(std::floor(c0.y() - outer)),
+                av1 = static_cast<int>(std::ceil(c0.y() + outer));
+      const int ru0 = std::min(su0, au0), ru1 = std::max(su1, au1);
+      const int rv0 = std::min(sv0, av0), rv1 = std::max(sv1, av1);
+      const float box_first = static_cast<float>(su0 - ru0),
+                  box_last = static_cast<float>(su1 - ru0);
+      auto merged_pass = [&](auto squared_weights) {
+        for (int v = rv0; v <= rv1; ++v) {
+          const double dy = v - c0.y();
+          const bool box_row = v >= sv0 && v <= sv1, aperture_row = dy * dy < outer2;
+          if (!box_row && !aperture_row) continue;
+          const F8 fdy = Splat(static_cast<float>(dy));
+          const F8 dy2 = fdy * fdy;
+          const F8 py = fq0 + static_cast<float>(p2 * dy);
+          const Pixel* row = row_at(v);
+          F8 dx = kLane + static_cast<float>(ru0 - c0.x()), pos = kLane;
+          for (int u = ru0; u <= ru1; u += 8, dx += 8.0f, pos += 8.0f) {
+            const F8 j = Load8(row, u, width, ref) - (py + fp1 * dx);
+            if (box_row)
+              moments(dx, fdy, j, (pos >= box_first) & (pos <= box_last) & (j > step_dn));
+            if (aperture_row) {
+              // (Lanes outside the aperture's square are outside its circle.)
+              const F8 r2 = dx * dx + dy2;
+              const F8 a = Select(r2 < fouter2, Clamp01(fouter - Sqrt(r2)));
+              F8 w = j;
+              if constexpr (decltype(squared_weights)::value) w = Select(j > 0.0f, j * j);
+              const F8 aw = a * w;
+              first_s0 += aw;
+              first_sx += aw * dx;
+              first_sy += aw * fdy;
+            }
+          }
+        }
+      };
+      if (squared) {
+        merged_pass(std::true_type{});
+      } else {
+        merged_pass(std::false_type{});
+      }
+    } else {
+      for_box(moments);
+    }
     const double tsj = Total(sj);
     if (!(tsj > 0)) {
       Reject(RejectReason::kLowContrast);
@@ -845,12 +982,11 @@ bool CentroidDetector::Measure(const ImageView& frame, const Blob& blob,
     }
     const std::array<double, 9> m = {Total(m0), Total(m1), Total(m2), Total(m3), Total(m4),
                                      Total(m5), Total(m6), Total(m7), Total(m8)};
-    const Shape image = MomentShape(tsj, m, 0.0);
+    const Shape image = MomentShape(tsj, m.data(), 0.0, true);
     // Below max_asymmetry it passes whatever its noise: the second pass only
     // for the others.
     if (image.asymmetry > options_.max_asymmetry) {
-      const float ca = static_cast<float>(std::cos(image.theta)),
-                  sa = static_cast<float>(std::sin(image.theta));
+      const float ca = static_cast<float>(image.cos1), sa = static_cast<float>(image.sin1);
       const float icx = static_cast<float>(image.centroid.x()),
                   icy = static_cast<float>(image.centroid.y());
       const float l1x3 = static_cast<float>(3 * image.l1), l2x3 = static_cast<float>(3 * image.l2);
@@ -863,8 +999,8 @@ bool CentroidDetector::Measure(const ImageView& frame, const Blob& blob,
         n1 += var * h1 * h1;
         n2 += var * h2 * h2;
       });
-      const double sigma1 = std::sqrt(Total(n1)) / tsj / std::pow(image.l1, 1.5);
-      const double sigma2 = std::sqrt(Total(n2)) / tsj / std::pow(image.l2, 1.5);
+      const double sigma1 = std::sqrt(Total(n1)) / tsj / (image.l1 * std::sqrt(image.l1));
+      const double sigma2 = std::sqrt(Total(n2)) / tsj / (image.l2 * std::sqrt(image.l2));
       const double noise_asymmetry = std::sqrt(0.5 * (sigma1 * sigma1 + sigma2 * sigma2));
       if (image.asymmetry > options_.max_asymmetry + 3 * noise_asymmetry) {
         Reject(RejectReason::kAsymmetric);
@@ -875,13 +1011,8 @@ bool CentroidDetector::Measure(const ImageView& frame, const Blob& blob,
 
   // The aperture centroid, re-centred on itself; the uncertainty sums on the
   // last pass only.
-  const bool squared = options_.weighting == CentroidWeighting::kSquared;
   double flux = 0;
   Eigen::Vector2d var_sum = Eigen::Vector2d::Zero(), slope = Eigen::Vector2d::Ones();
-  const double inner = radius - 0.5, outer = radius + 0.5;
-  const double inner2 = inner * inner, outer2 = outer * outer;
-  const float finner2 = static_cast<float>(inner2), fouter2 = static_cast<float>(outer2);
-  const float fouter = static_cast<float>(outer);
   for (int it = 0; it < options_.centroid_iterations; ++it) {
     const bool last = it + 1 == options_.centroid_iterations;
     const int u0 = static_cast<int>(std::floor(c.x() - outer)),
@@ -889,39 +1020,43 @@ bool CentroidDetector::Measure(const ImageView& frame, const Blob& blob,
     const int v0 = static_cast<int>(std::floor(c.y() - outer)),
               v1 = static_cast<int>(std::ceil(c.y() + outer));
     F8 s0{}, sj{}, sx{}, sy{}, vx{}, vy{}, dfx{}, dfy{};
-    auto pass = [&](auto last_pass) {
+    auto pass = [&](auto last_pass, auto squared_weights) {
+      constexpr bool squared = decltype(squared_weights)::value;
       for (int v = v0; v <= v1; ++v) {
         const double dy = v - c.y();
         if (dy * dy >= outer2) continue;
         const Pixel* row = row_at(v);
         // The aperture's pixels of this row: a mask over its bounding square.
         const int ua = u0, ub = u1;
-        const float count = static_cast<float>(ub - ua + 1);
         const F8 fdy = Splat(static_cast<float>(dy));
         const F8 dy2 = fdy * fdy;
         const F8 py = fq0 + static_cast<float>(p2 * (v - c0.y()));
-        F8 dx = kLane + static_cast<float>(ua - c.x()), pos = kLane;
+        F8 dx = kLane + static_cast<float>(ua - c.x());
         F8 plane = py + fp1 * (kLane + static_cast<float>(ua - c0.x()));
         const F8 plane_step = fp1 * 8.0f;
-        for (int u = ua; u <= ub; u += 8, dx += 8.0f, pos += 8.0f, plane += plane_step) {
+        // Groups of 8 outside the aperture's chord: skipped (zeros only).
+        const double half = std::sqrt(outer2 - dy * dy) + 1e-3;
+        for (int u = ua; u <= ub; u += 8, dx += 8.0f, plane += plane_step) {
+          const double first = u - c.x();
+          if (first + 7 < -half || first > half) continue;
           const F8 j = Load8(row, u, width, ref) - plane;
           const F8 r2 = dx * dx + dy2;
-          const I8 in = (pos < count) & (r2 < fouter2);
+          const I8 in = r2 < fouter2;  // (lanes past ub are outside the circle)
           const F8 r = Sqrt(r2);
           F8 a = fouter - r;
-          a = a > 1.0f ? Splat(1.0f) : a;
-          a = a < 0.0f ? F8{} : a;
+          a = Clamp01(a);
           a = Select(in, a);
-          const F8 w = squared ? Select(j > 0.0f, j * j) : j;
+          F8 w = j;
+          if constexpr (squared) w = Select(j > 0.0f, j * j);
           const F8 aw = a * w;
           s0 += aw;
           sx += aw * dx;
           sy += aw * fdy;
           if constexpr (decltype(last_pass)::value) {
             sj += a * j;
-            const F8 dw = squared ? Select(j > 0.0f, j + j) : Splat(1.0f);
             const F8 var = fnoise2 + Select(j > 0.0f, j) * fshot;
-            const F8 adw = a * dw;
+            F8 adw = a;
+            if constexpr (squared) adw = a * Select(j > 0.0f, j + j);
             const F8 g2 = adw * adw * var;
             vx += g2 * dx * dx;
             vy += g2 * dy2;
@@ -933,10 +1068,14 @@ bool CentroidDetector::Measure(const ImageView& frame, const Blob& blob,
         }
       }
     };
-    if (last) {
-      pass(std::true_type{});
+    if (it == 0 && first_aperture_merged) {
+      s0 = first_s0;
+      sx = first_sx;
+      sy = first_sy;
+    } else if (squared) {
+      last ? pass(std::true_type{}, std::true_type{}) : pass(std::false_type{}, std::true_type{});
     } else {
-      pass(std::false_type{});
+      last ? pass(std::true_type{}, std::false_type{}) : pass(std::false_type{}, std::false_type{});
     }
     const double ts0 = Total(s0);
     if (!(ts0 > 0)) {

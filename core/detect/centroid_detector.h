@@ -13,12 +13,13 @@
 //     (uneven lighting). Threshold: level + max(threshold_sigmas * noise,
 //     min_threshold_dn).
 //  2. Runs and components in one pass over the image: each row is scanned
-//     for runs of pixels above the threshold (64-pixel blocks whose maximum
-//     is below it are skipped with a vectorised max), and each run is joined
+//     for runs of pixels above the threshold (each pixel against its tile's
+//     threshold through a per-pixel threshold row: bit masks of 64 pixels,
+//     dark 256-pixel spans skipped with one vectorised test), and each run is joined
 //     to the runs of the previous row that touch it (8-connectivity) by
 //     union-find on runs. A pass over the runs, not the image, then gives
 //     each blob its area, bounding box, peak, saturated-pixel count and
-//     binary moments up to third order (closed forms per run).
+//     binary moments up to second order (closed forms per run).
 //  3. Filters, cheapest first, each rejection counted by reason (RejectReason):
 //     area, border contact, saturated pixels, bounding-box and moment aspect,
 //     fill of the moment ellipse, then (after the local background) contrast
@@ -197,18 +198,17 @@ class CentroidDetector {
     int32_t y, x0, x1;  // x1 inclusive
     int32_t parent;
     int32_t peak;
-    int32_t peak_x;
     int32_t saturated;
   };
   struct Blob {
     int area = 0, runs = 0;
     int first_run = -1, last_run = -1;   // the blob's runs, linked by run_next_
     int x0 = 0, y0 = 0, x1 = 0, y1 = 0;  // inclusive bounding box
-    int peak = 0, peak_x = 0, peak_y = 0, saturated = 0;
-    // Binary moments: sums of x, y, x^2, xy, y^2, x^3, x^2 y, x y^2, y^3
-    // about the blob's first pixel (kept small for precision).
+    int peak = 0, saturated = 0;
+    // Binary moments: sums of x, y, x^2, xy, y^2 about the blob's first
+    // pixel (kept small for precision).
     double ox = 0, oy = 0;
-    std::array<double, 9> m{};
+    std::array<double, 5> m{};
   };
 
   CentroidDetector(const DetectorOptions& options, int width, int height);
@@ -238,6 +238,9 @@ class CentroidDetector {
   std::vector<float> tile_level_, tile_noise_, tile_threshold_, tile_scratch_;
   std::vector<int32_t> tile_threshold_int_;
   std::vector<uint16_t> samples_;
+  // The scan's per-pixel thresholds of a row of tiles (Mono8 or Mono16
+  // words), width + 64 pixels.
+  std::vector<uint8_t> threshold_row_;
   std::vector<Run> runs_;
   int run_count_ = 0;
   std::vector<Blob> blobs_;
