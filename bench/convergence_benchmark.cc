@@ -95,11 +95,16 @@ constexpr int kPlainChunk = 250;
 
 // --- Networks and frames (the same construction as ceres_comparison) ------
 
+// Self-calibration of the opencv model's fx, fy, cx, cy, k1, k2: in every
+// camera on its own, or shared by all cameras as one intrinsics group.
+enum class Calibration { kNone, kSelf, kGroup };
+
 struct CaseKey {
   SimDatum datum = SimDatum::kFree;
   int cameras = 4;
   int points = 100;
   double visibility = 1.0;
+  Calibration calibration = Calibration::kNone;
   auto operator<=>(const CaseKey&) const = default;
 };
 
@@ -111,6 +116,8 @@ std::string CaseName(const CaseKey& key) {
     std::snprintf(v, sizeof v, "/vis%g", key.visibility);
     name += v;
   }
+  if (key.calibration == Calibration::kSelf) name += "/selfcal";
+  if (key.calibration == Calibration::kGroup) name += "/group-selfcal";
   return name;
 }
 
@@ -121,6 +128,10 @@ SimOptions MakeSimOptions(const CaseKey& key, const char* preset) {
   o.datum = key.datum;
   o.visibility = key.visibility;
   o.layout = key.cameras <= 4 ? SimLayout::kConvergent : SimLayout::kRing;
+  if (key.calibration != Calibration::kNone) {
+    o.adjust_intrinsics = {"fx", "fy", "cx", "cy", "k1", "k2"};
+    o.shared_intrinsics = key.calibration == Calibration::kGroup;
+  }
   if (!ApplyStartPreset(preset, &o).ok()) Fail("bad preset");
   return o;
 }
@@ -395,6 +406,21 @@ void RegisterAll() {
         benchmark::RegisterBenchmark(name.c_str(), BM_Sweeps, key, start)
             ->Iterations(1)
             ->Unit(benchmark::kMillisecond);
+      }
+    }
+  }
+  // Self-calibration (the simulator starts the intrinsics at their true
+  // values; the cold start perturbs points and poses only), controlled datums.
+  for (Calibration calibration : {Calibration::kSelf, Calibration::kGroup}) {
+    for (SimDatum datum : {SimDatum::kFixedControl, SimDatum::kWeightedControl}) {
+      for (CaseKey key :
+           {CaseKey{datum, 4, 100, 1.0, calibration}, CaseKey{datum, 8, 1000, 1.0, calibration}}) {
+        for (Start start : {Start::kCold, Start::kWarm}) {
+          const std::string name = "BM_Sweeps/" + CaseName(key) + "/" + StartName(start);
+          benchmark::RegisterBenchmark(name.c_str(), BM_Sweeps, key, start)
+              ->Iterations(1)
+              ->Unit(benchmark::kMillisecond);
+        }
       }
     }
   }
