@@ -178,6 +178,9 @@ Status SeparateAdjuster::Prepare(const Network& network) {
       std::copy(c.adjust_intrinsics.begin(), c.adjust_intrinsics.end(), b.own.begin());
     }
   }
+  any_own_intrinsics_ = false;
+  for (const CameraBlock& b : camera_blocks_)
+    any_own_intrinsics_ = any_own_intrinsics_ || b.n_own > 0;
   for (const auto& [name, cams] : members) {
     GroupBlock g;
     const Camera& first = network.cameras[cams.front()];
@@ -368,10 +371,12 @@ void SeparateAdjuster::ResectCameras(const Network& network, SweepFigures* figur
     const int size = block.size();
     if (size == 0 || block.accumulated()) continue;
     const int pose = block.pose_adjusted ? 6 : 0;
+    if (hold_intrinsics_ && pose == 0) continue;  // nothing but intrinsics: held
+    const int own = hold_intrinsics_ ? 0 : block.n_own;
     BlockMatrix v;
     BlockVector b;
-    CameraNormals(network, j, pose != 0, block.own.data(), block.n_own, &v, &b);
-    for (int q = 0; q < size; ++q) {
+    CameraNormals(network, j, pose != 0, block.own.data(), own, &v, &b);
+    for (int q = 0; q < pose + own; ++q) {
       const int off = pose ? q : 6 + q;
       metric_[block.state_offset + off] = std::sqrt(std::max(v(q, q), 0.0));
     }
@@ -381,6 +386,10 @@ void SeparateAdjuster::ResectCameras(const Network& network, SweepFigures* figur
       continue;
     }
     solution_.cameras[j].flagged = false;
+    if (own < block.n_own) {  // intrinsics held: no correction for them
+      delta.conservativeResize(pose + block.n_own);
+      delta.tail(block.n_own).setZero();
+    }
     UpdateCamera(j, delta.data(), figures);
   }
 }
@@ -695,6 +704,17 @@ void SeparateAdjuster::RunIterations(const Network& network) {
   double phi = Pass(false).phi;
   if (summary.history.empty()) summary.initial_phi = phi;
   if (anderson) ResetAnderson();
+  // Accelerated, cameras with their own interior unknowns: a sweep that
+  // raises phi (after Anderson's own fallback) is undone and taken again
+  // with those unknowns held (poses and points only); they join again in
+  // the sweep after. Resected from points still tens of millimetres off, a
+  // camera's principal point and distortion take up the points' errors and
+  // the alternation can diverge (4 cameras, weighted control, cold start:
+  // cx 1024 -> 562 px, phi up 5x in a sweep). The fixed point is the same.
+  // The plain method stays the paper's alternation (undoing its sweeps
+  // would stall it short of the minimum), and diverges there.
+  const bool guard = accelerated && any_own_intrinsics_;
+  hold_intrinsics_ = false;
   double last_iteration_us = 0;
   summary.termination = Termination::kIterationBudget;
   summary.converged = false;
@@ -705,7 +725,8 @@ void SeparateAdjuster::RunIterations(const Network& network) {
       summary.termination = Termination::kTimeBudget;
       break;
     }
-    if (anderson) PackState(&x_);
+    if (anderson || guard) PackState(&x_);
+    const bool held = hold_intrinsics_;
     SweepFigures figures;
     figures.max_correction = pass_.max_correction;
     packed_.Commit();
@@ -745,6 +766,15 @@ void SeparateAdjuster::RunIterations(const Network& network) {
       summary.history.push_back({summary.iterations, figures.max_correction, phi_new});
     }
     last_iteration_us = Micros(t0, Clock::now());
+    hold_intrinsics_ = false;
+    if (guard && !held && !(phi_new <= phi)) {  // rose, or not finite
+      UnpackState(x_);  // undone: the next sweep holds the interior unknowns
+      phi_new = Pass(last).phi;
+      if (anderson) ResetAnderson();
+      hold_intrinsics_ = true;
+      phi = phi_new;
+      continue;  // nothing moved: not a convergence
+    }
     if (!std::isfinite(phi_new)) {
       summary.termination = Termination::kNumericalFailure;
       phi = phi_new;

@@ -159,6 +159,10 @@ class SeparateAdjuster {
     // Pose-only block: its 6x6 system is accumulated by the pass.
     bool accumulated() const { return pose_adjusted && n_own == 0; }
   };
+  // Cameras with own interior unknowns: while the start is far from the
+  // solution they are resected for their pose only (RunIterations).
+  bool any_own_intrinsics_ = false;
+  bool hold_intrinsics_ = false;
   struct GroupBlock {
     int n = 0;
     std::array<int, kMaxIntrinsics> intrinsics{};

@@ -75,6 +75,15 @@ std::vector<Case> Cases() {
     o.adjust_intrinsics = {"fx", "fy", "cx", "cy", "k1", "k2"};
     cases.push_back({"5cam_opencv_selfcal", o});
   }
+  {
+    // The first resection takes cx 1024 -> 562 px from points 20 mm off:
+    // the plain alternation diverges; the accelerated method undoes such a
+    // sweep and takes it again with the interior unknowns held (it
+    // diverged too before that).
+    SimOptions o = Base(4, 100, L::kConvergent, M::kOpenCv, D::kWeightedControl, 1);
+    o.adjust_intrinsics = {"fx", "fy", "cx", "cy", "k1", "k2"};
+    cases.push_back({"4cam_opencv_weighted_selfcal", o, false});
+  }
   // Intrinsics groups with self-calibration: the plain method's third block
   // (shared intrinsics with poses held) crawls where principal distance and
   // point are coupled with the poses; the accelerated method's joint group
