@@ -32,6 +32,7 @@
 #include "core/match/multiview_matcher.h"
 #include "core/pipeline/measurement_pipeline.h"
 #include "core/sim/rng.h"
+#include "tests/support/rendered_cell.h"
 
 namespace sepadj {
 namespace {
@@ -39,16 +40,9 @@ namespace {
 constexpr double kPi = 3.14159265358979323846;
 constexpr int kCameras = 4, kTargets = 100, kControl = 12;
 
+// Looking at the origin, x = z x Z (testing::LookAt with up = -Z).
 Rigid3 LookAt(const Eigen::Vector3d& center) {
-  const Eigen::Vector3d z = (-center).normalized();
-  const Eigen::Vector3d x = z.cross(Eigen::Vector3d::UnitZ()).normalized();
-  const Eigen::Vector3d y = z.cross(x);
-  Rigid3 pose;
-  pose.rotation.row(0) = x;
-  pose.rotation.row(1) = y;
-  pose.rotation.row(2) = z;
-  pose.translation = -(pose.rotation * center);
-  return pose;
+  return testing::LookAt(center, Eigen::Vector3d::Zero(), -Eigen::Vector3d::UnitZ());
 }
 
 struct Scene {

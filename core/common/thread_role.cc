@@ -25,6 +25,15 @@ bool CaptureSchedulingPlan() noexcept {
   return realtime;
 }
 
+int RolePriority(ThreadRole role) noexcept {
+  const int policy = g_policy.load();
+  if (policy == SCHED_OTHER || role == ThreadRole::kBackground) return 0;
+  const int base = g_priority.load();
+  const int lowest = sched_get_priority_min(policy);
+  const int below = role == ThreadRole::kCamera ? 0 : role == ThreadRole::kOutput ? 1 : 2;
+  return std::max(lowest, base - below);
+}
+
 void EnterThreadRole(ThreadRole role, const char* name) noexcept {
   if (name != nullptr) {
     char full[16];
@@ -33,25 +42,10 @@ void EnterThreadRole(ThreadRole role, const char* name) noexcept {
   }
   const int policy = g_policy.load();
   if (policy == SCHED_OTHER) return;
-  const int base = g_priority.load();
-  const int lowest = sched_get_priority_min(policy);
   sched_param param{};
-  switch (role) {
-    case ThreadRole::kCamera:
-      param.sched_priority = base;
-      break;
-    case ThreadRole::kOutput:
-      param.sched_priority = std::max(lowest, base - 1);
-      break;
-    case ThreadRole::kPipeline:
-      param.sched_priority = std::max(lowest, base - 2);
-      break;
-    case ThreadRole::kBackground:
-      param.sched_priority = 0;
-      (void)pthread_setschedparam(pthread_self(), SCHED_OTHER, &param);
-      return;
-  }
-  (void)pthread_setschedparam(pthread_self(), policy, &param);
+  param.sched_priority = RolePriority(role);
+  (void)pthread_setschedparam(pthread_self(),
+                              role == ThreadRole::kBackground ? SCHED_OTHER : policy, &param);
 }
 
 }  // namespace sepadj

@@ -29,6 +29,10 @@ enum class ThreadRole { kCamera, kOutput, kPipeline, kBackground };
 // is real-time (SCHED_FIFO or SCHED_RR).
 bool CaptureSchedulingPlan() noexcept;
 
+// The real-time priority a role takes under the captured plan; 0 without
+// one (or for kBackground).
+int RolePriority(ThreadRole role) noexcept;
+
 // Names the calling thread ("sepadj-" + name, cut to 15 characters; null:
 // not renamed, e.g. the main thread, whose name is the process's) and, with
 // a real-time plan, sets its role's priority (kBackground: SCHED_OTHER).

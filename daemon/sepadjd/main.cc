@@ -40,7 +40,6 @@
 //
 // Exit codes: 0 success; 2 invalid configuration or arguments; 1 other
 // failures (DDS, results file, no frame source).
-#include <pthread.h>
 #include <sched.h>
 #include <signal.h>
 #include <spdlog/sinks/stdout_color_sinks.h>
@@ -140,13 +139,10 @@ int Run(const Args& args) {
   // Started real-time (the unit's CPUSchedulingPolicy): the threads made
   // below take their roles' priorities under it (core/common/thread_role.h).
   if (CaptureSchedulingPlan()) {
-    sched_param param{};
-    int policy = 0;
-    (void)pthread_getschedparam(pthread_self(), &policy, &param);
-    const int p = param.sched_priority;
+    const int cameras = RolePriority(ThreadRole::kCamera);
     spdlog::info("sepadjd: real-time {} priority {}: cameras {}, output {}, pipeline {}",
-                 policy == SCHED_FIFO ? "fifo" : "rr", p, p, std::max(1, p - 1),
-                 std::max(1, p - 2));
+                 sched_getscheduler(0) == SCHED_FIFO ? "fifo" : "rr", cameras, cameras,
+                 RolePriority(ThreadRole::kOutput), RolePriority(ThreadRole::kPipeline));
   }
 
   // The frame producer: the cell's cameras, or the network-file bridge.

@@ -32,6 +32,7 @@
 #include "core/pipeline/measurement_pipeline.h"
 #include "core/sim/rng.h"
 #include "tests/support/allocation_counter.h"
+#include "tests/support/rendered_cell.h"
 
 namespace sepadj {
 namespace {
@@ -64,16 +65,9 @@ struct Scene {
   int n() const { return static_cast<int>(xyz.size()); }
 };
 
+// The scenes' cameras: x = z x Z (testing::LookAt with up = -Z).
 Rigid3 LookAt(const Eigen::Vector3d& center, const Eigen::Vector3d& at) {
-  const Eigen::Vector3d z = (at - center).normalized();
-  const Eigen::Vector3d x = z.cross(Eigen::Vector3d::UnitZ()).normalized();
-  const Eigen::Vector3d y = z.cross(x);
-  Rigid3 pose;
-  pose.rotation.row(0) = x;
-  pose.rotation.row(1) = y;
-  pose.rotation.row(2) = z;
-  pose.translation = -(pose.rotation * center);
-  return pose;
+  return testing::LookAt(center, at, -Eigen::Vector3d::UnitZ());
 }
 
 Scene MakeScene(const Spec& spec) {

@@ -19,9 +19,12 @@
 
 namespace sepadj::testing {
 
-inline Rigid3 LookAt(const Eigen::Vector3d& center, const Eigen::Vector3d& target) {
+// A camera at `center` looking at `target`: its x axis is up x z (so `up`
+// points to the image's -y side); with up = -Z, x = z x Z.
+inline Rigid3 LookAt(const Eigen::Vector3d& center, const Eigen::Vector3d& target,
+                     const Eigen::Vector3d& up = Eigen::Vector3d::UnitZ()) {
   const Eigen::Vector3d z = (target - center).normalized();
-  Eigen::Vector3d x = Eigen::Vector3d::UnitZ().cross(z);
+  Eigen::Vector3d x = up.cross(z);
   if (x.norm() < 1e-6) x = Eigen::Vector3d::UnitX();
   x.normalize();
   const Eigen::Vector3d y = z.cross(x);
