@@ -4,6 +4,7 @@
 #include <chrono>
 #include <climits>
 #include <cmath>
+#include <limits>
 #include <optional>
 #include <set>
 #include <string>
@@ -18,6 +19,14 @@ using Clock = std::chrono::steady_clock;
 
 float Micros(Clock::time_point a, Clock::time_point b) {
   return static_cast<float>(std::chrono::duration<double, std::micro>(b - a).count());
+}
+
+// The median of values[0, n), n >= 1 (reorders them).
+double Median(double* values, int n) noexcept {
+  const int half = n / 2;
+  std::nth_element(values, values + half, values + n);
+  if (n % 2 == 1) return values[half];
+  return 0.5 * (values[half] + *std::max_element(values, values + half));
 }
 
 }  // namespace
@@ -36,7 +45,8 @@ Status PipelineOptions::Validate() const {
   if (max_new_candidates < 0) return Error{"max_new_candidates must be >= 0"};
   if (!(bump.max_matched_fraction >= 0 && bump.max_matched_fraction < 1) ||
       !(bump.min_others_fraction > bump.max_matched_fraction) || bump.min_control < 4 ||
-      !(bump.accept_fraction > 0 && bump.accept_fraction <= 1) || bump.min_projected < 1) {
+      !(bump.accept_fraction > 0 && bump.accept_fraction <= 1) || bump.min_projected < 1 ||
+      !(bump.max_residual_ratio > 1)) {
     return Error{"bump detection options out of range"};
   }
   if (threads < 1 || threads > 16) {
@@ -138,6 +148,12 @@ Result<std::unique_ptr<MeasurementPipeline>> MeasurementPipeline::Create(
   p->mv_index_.resize(static_cast<size_t>(nc) * mc);
   p->bumped_.assign(nc, 0);
   p->matched_fraction_.assign(nc, 0.0);
+  p->residual_median_.assign(nc, -1.0);
+  p->residual_scratch_.resize(std::max<size_t>(p->points_, nc));
+  p->loo_median_.assign(nc, -1.0);
+  p->active_saved_.resize(p->points_);
+  p->next_job_frame_.assign(nc, 0);
+  p->job_backoff_.assign(nc, 1);
   p->job_control_.resize(p->control_points_.size());
   p->job_uv_.resize(p->max_detections_);
   p->predictions_.assign(net.cameras.size(), std::vector<Prediction>(p->points_));
@@ -340,6 +356,8 @@ const output::FrameOutput& MeasurementPipeline::Measure(Clock0 t0, Clock0 t1,
     if (job_result_.ok && bumped_[job_camera_]) {
       candidate = job_camera_;
       candidate_pose = job_result_.cam_from_world;
+    } else if (bumped_[job_camera_]) {
+      RefuseJob(job_camera_);
     }
     mail_.store(kMailIdle, std::memory_order_release);
   }
@@ -409,12 +427,16 @@ const output::FrameOutput& MeasurementPipeline::Measure(Clock0 t0, Clock0 t1,
         }
         const double rms =
             control_matched > 0 ? std::sqrt(sum_sq / (2.0 * control_matched)) : 1e300;
+        const double residual_limit = b.max_residual_ratio * std::max(residual_reference_, 1.0);
         if (control_matched >= b.min_control &&
             control_matched >= b.accept_fraction * control_projected &&
-            rms < 0.5 * options_.match.gate_px) {
+            rms < 0.5 * options_.match.gate_px && CandidateResidualMedian(j) <= residual_limit) {
           bumped_[j] = 0;
+          job_backoff_[j] = 1;
           network_.cameras[j].cam_from_world = candidate_pose;
           ++reorientations_;
+        } else {
+          RefuseJob(j);
         }
         continue;
       }
@@ -433,7 +455,7 @@ const output::FrameOutput& MeasurementPipeline::Measure(Clock0 t0, Clock0 t1,
     if (mail_.load(std::memory_order_acquire) == kMailIdle) {
       for (int step = 1; step <= n_cameras; ++step) {
         const int j = (std::max(job_camera_, 0) + step) % n_cameras;
-        if (!bumped_[j] || !camera_ok_[j]) continue;
+        if (!bumped_[j] || !camera_ok_[j] || frame_count_ < next_job_frame_[j]) continue;
         const Camera& camera = network_.cameras[j];
         job_camera_ = j;
         job_intrinsics_ = camera.intrinsics;
@@ -549,7 +571,48 @@ const output::FrameOutput& MeasurementPipeline::Measure(Clock0 t0, Clock0 t1,
   // 3. The adjustment, warm from the previous frame set.
   for (int i = 0; i < points_; ++i) previous_xyz_[i] = network_.points[i].xyz;
   for (int j = 0; j < n_cameras; ++j) previous_pose_[j] = network_.cameras[j].cam_from_world;
-  const Solution& s = adjuster_.Solve(&network_, active_);
+  const Solution* solved = &adjuster_.Solve(&network_, active_);
+  int misfits = JudgeResiduals(*solved, options_.bump.enabled);
+  if (misfits == kResidualsSuspect) {
+    misfits = 0;
+    if (frame_count_ >= next_search_frame_) {
+      const int misfit = FindMisfit();
+      if (misfit >= 0) {
+        bumped_[misfit] = 1;
+        misfits = 1;
+        search_backoff_ = 1;
+      } else {
+        // Not one camera (the part, the light, every camera): not searched
+        // again for a while, the frame path keeps its time.
+        next_search_frame_ = frame_count_ + static_cast<uint64_t>(search_backoff_);
+        search_backoff_ = std::min(2 * search_backoff_, 256);
+        for (int i = 0; i < points_; ++i) network_.points[i].xyz = previous_xyz_[i];
+        for (int j = 0; j < n_cameras; ++j) network_.cameras[j].cam_from_world = previous_pose_[j];
+        solved = &adjuster_.Solve(&network_, active_);
+        JudgeResiduals(*solved, false);
+      }
+    }
+  }
+  if (misfits > 0) {
+    // Cameras that do not fit: the set solved again without them, from the
+    // state before the solve.
+    for (int j = 0; j < n_cameras; ++j) {
+      if (!camera_ok_[j] || !bumped_[j]) continue;
+      f.flags |= output::kFrameCameraMissing;
+      std::fill_n(active_.begin() + static_cast<ptrdiff_t>(j) * points_, points_, 0);
+      std::fill_n(labels_.begin() + static_cast<ptrdiff_t>(j) * max_d, label_count_[j], kNoTarget);
+    }
+    for (int i = 0; i < points_; ++i) network_.points[i].xyz = previous_xyz_[i];
+    for (int j = 0; j < n_cameras; ++j) network_.cameras[j].cam_from_world = previous_pose_[j];
+    cameras_used = 0;
+    for (int j = 0; j < n_cameras; ++j) {
+      const auto first = active_.begin() + static_cast<ptrdiff_t>(j) * points_;
+      cameras_used += std::find(first, first + points_, 1) != first + points_ ? 1 : 0;
+    }
+    solved = &adjuster_.Solve(&network_, active_);
+    JudgeResiduals(*solved, false);
+  }
+  const Solution& s = *solved;
   for (int j = 0; j < n_cameras; ++j) {  // a bumped camera keeps its (lost) pose
     if (bumped_[j]) network_.cameras[j].cam_from_world = previous_pose_[j];
   }
@@ -625,6 +688,104 @@ const output::FrameOutput& MeasurementPipeline::Measure(Clock0 t0, Clock0 t1,
   f.solver.latency.adjust = Micros(t2, t3);
   f.solver.latency.total = sync_us + Micros(t0, t4);
   return f;
+}
+
+double MeasurementPipeline::CameraResidualMedian(const Solution& s, int j) noexcept {
+  double* scratch = residual_scratch_.data();
+  int n = 0;
+  for (int i = 0; i < points_; ++i) {
+    const int o = j * points_ + i;
+    if (!active_[o] || !s.observations[o].used) continue;
+    scratch[n++] =
+        s.observations[o].residual_px.cwiseQuotient(network_.observations[o].sigma_px).norm();
+  }
+  return n >= options_.bump.min_projected ? Median(scratch, n) : -1;
+}
+
+double MeasurementPipeline::OthersReference(const double* medians, int j) noexcept {
+  double* scratch = residual_scratch_.data();
+  int k = 0;
+  for (int q = 0; q < cameras(); ++q) {
+    if (q != j && medians[q] >= 0) scratch[k++] = medians[q];
+  }
+  return k > 0 ? Median(scratch, k) : -1;
+}
+
+int MeasurementPipeline::JudgeResiduals(const Solution& s, bool take_out) noexcept {
+  const int n_cameras = cameras();
+  int judged = 0;
+  for (int j = 0; j < n_cameras; ++j) {
+    residual_median_[j] = camera_ok_[j] && !bumped_[j] ? CameraResidualMedian(s, j) : -1;
+    judged += residual_median_[j] >= 0 ? 1 : 0;
+  }
+  residual_reference_ = std::max(OthersReference(residual_median_.data(), -1), 0.0);
+  if (judged < 3 || !take_out) return kResidualsFit;
+  const double ratio = options_.bump.max_residual_ratio;
+  int out = 0;
+  for (int j = 0; j < n_cameras; ++j) {
+    if (residual_median_[j] < 0) continue;
+    if (residual_median_[j] > ratio * std::max(OthersReference(residual_median_.data(), j), 1.0)) {
+      bumped_[j] = 1;
+      ++out;
+    }
+  }
+  if (out > 0) return out;
+  return residual_reference_ > ratio ? kResidualsSuspect : kResidualsFit;
+}
+
+int MeasurementPipeline::FindMisfit() noexcept {
+  const int n_cameras = cameras();
+  const double all = residual_reference_;
+  int best = -1;
+  double best_level = std::numeric_limits<double>::infinity();
+  double second_level = best_level;
+  for (int c = 0; c < n_cameras; ++c) {
+    if (residual_median_[c] < 0) continue;
+    uint8_t* row = active_.data() + static_cast<ptrdiff_t>(c) * points_;
+    std::copy_n(row, points_, active_saved_.data());
+    std::fill_n(row, points_, 0);
+    for (int i = 0; i < points_; ++i) network_.points[i].xyz = previous_xyz_[i];
+    for (int j = 0; j < n_cameras; ++j) network_.cameras[j].cam_from_world = previous_pose_[j];
+    const Solution& t = adjuster_.Solve(&network_, active_);
+    double level = std::numeric_limits<double>::infinity();
+    if (t.summary.termination != Termination::kNumericalFailure) {
+      for (int j = 0; j < n_cameras; ++j) {
+        loo_median_[j] = j != c && residual_median_[j] >= 0 ? CameraResidualMedian(t, j) : -1;
+      }
+      const double others = OthersReference(loo_median_.data(), c);
+      if (others >= 0) level = others;
+    }
+    std::copy_n(active_saved_.data(), points_, row);
+    if (level < best_level) {
+      second_level = best_level;
+      best_level = level;
+      best = c;
+    } else if (level < second_level) {
+      second_level = level;
+    }
+  }
+  // One camera whose removal alone brings the others' residuals down by
+  // the ratio, against the whole network and against any other removal.
+  const double ratio = options_.bump.max_residual_ratio;
+  if (best < 0 || !(best_level * ratio <= all) || !(best_level * ratio <= second_level)) return -1;
+  return best;
+}
+
+double MeasurementPipeline::CandidateResidualMedian(int j) noexcept {
+  double* scratch = residual_scratch_.data();
+  int n = 0;
+  const std::span<const Detection> detections = input_[j].detections;
+  for (const TargetMatch& m : matchers_[j].matches()) {
+    if (!network_.points[known_point_[m.target]].is_control) continue;
+    const Eigen::Vector2d sigma = detections[m.detection].sigma_px.cwiseMax(options_.min_sigma_px);
+    scratch[n++] = m.distance_px / std::sqrt(0.5 * sigma.squaredNorm());
+  }
+  return n > 0 ? Median(scratch, n) : -1;
+}
+
+void MeasurementPipeline::RefuseJob(int j) noexcept {
+  next_job_frame_[j] = frame_count_ + static_cast<uint64_t>(job_backoff_[j]);
+  job_backoff_[j] = std::min(2 * job_backoff_[j], 256);
 }
 
 }  // namespace sepadj

@@ -60,8 +60,28 @@
 // atomic mailbox, the frame path never waits. The result is checked on the
 // frame set that picks it up, with the normal gate: the camera rejoins when at least
 // bump.min_control control targets and bump.accept_fraction of the
-// projected ones match with an RMS below half the gate; else a new job is
-// posted. The rest of the network goes on meanwhile.
+// projected ones match with an RMS below half the gate and, normalised by
+// their sigma_px, with a median below the residual limit below; else a new
+// job is posted, after 1, 2, 4 ... 256 frame sets (a camera that no pose
+// fits is not re-oriented in a loop). The rest of the network goes on
+// meanwhile.
+//
+// A camera whose observations no longer fit is found from its residuals
+// too, after the solve: a camera that still matches (a move within the
+// gate that the datum does not let the adjustment absorb, a changed
+// interior orientation: focus, a knocked lens) but whose median normalised
+// residual |v / sigma_px| is above bump.max_residual_ratio x the median of
+// the other cameras' medians (at least 1), or when the median of all the
+// cameras' medians is above max_residual_ratio (with few cameras one
+// camera's error spreads into the others), the frame set is solved once
+// without each camera in turn. A camera without which the others' median
+// falls by max_residual_ratio, against the whole network and against
+// leaving out any other camera, is taken out as bumped, and the frame set
+// is solved without it, from the state before the solve, so that its
+// observations never reach a published coordinate. Otherwise nothing is
+// taken out and the search waits 1, 2, 4 ... 256 frame sets. Judged with
+// at least bump.min_projected observations per camera and at least three
+// cameras judged.
 //
 // ProcessDetections() runs the same stages from given detections (no
 // centroiding): tests and benchmarks drive correspondence and adjustment
@@ -137,6 +157,7 @@ struct PipelineOptions {
     double min_others_fraction = 0.6;
     int min_control = 6;
     double accept_fraction = 0.6;
+    double max_residual_ratio = 2.5;  // > 1
     ResectionOptions resection;
   } bump;
 
@@ -193,6 +214,11 @@ class MeasurementPipeline {
   bool camera_bumped(int camera) const { return bumped_[camera] != 0; }
   // Re-orientations accepted so far (all cameras).
   int reorientations() const { return reorientations_; }
+  // Per camera, from the last frame set: the median of its normalised
+  // residuals |v / sigma_px| after the solve (-1: not judged), and the
+  // median of the judged cameras' medians.
+  double residual_median(int camera) const { return residual_median_[camera]; }
+  double residual_reference() const { return residual_reference_; }
   const MultiViewSummary& multiview_summary() const { return multiview_.summary(); }
   int live_new_targets() const { return live_slots_; }
 
@@ -227,6 +253,26 @@ class MeasurementPipeline {
   void WorkerLoop(int worker) noexcept;
   void ResectionLoop() noexcept;
   const output::FrameOutput& Measure(Clock0 t0, Clock0 t1, float sync_us) noexcept;
+  // Camera j's median of |v / sigma_px| over its used observations in `s`,
+  // or -1 with fewer than bump.min_projected; the median of medians[q],
+  // q != j, that are >= 0 (-1: none).
+  double CameraResidualMedian(const Solution& s, int j) noexcept;
+  double OthersReference(const double* medians, int j) noexcept;
+  // residual_median_ and residual_reference_ from `s`; with `take_out`,
+  // the cameras that stand out are taken out (bumped_) and counted, else
+  // kResidualsSuspect when the whole network does not fit, or
+  // kResidualsFit.
+  static constexpr int kResidualsFit = 0, kResidualsSuspect = -1;
+  int JudgeResiduals(const Solution& s, bool take_out) noexcept;
+  // The camera without which the others fit (a solve without each judged
+  // camera in turn; the network's state is left for the caller to
+  // restore), or -1.
+  int FindMisfit() noexcept;
+  // The median of |v / sigma_px| of camera j's control matches in this
+  // frame set (matched with the candidate pose), or -1 without any.
+  double CandidateResidualMedian(int j) noexcept;
+  // A re-orientation of camera j refused: the next job after a back-off.
+  void RefuseJob(int j) noexcept;
 
   PipelineOptions options_;
   Network network_;
@@ -270,6 +316,15 @@ class MeasurementPipeline {
   // Bumped cameras and the re-orientation mailbox.
   std::vector<unsigned char> bumped_;
   std::vector<double> matched_fraction_;
+  std::vector<double> residual_median_;   // per camera, last frame set
+  std::vector<double> residual_scratch_;  // points_ (a camera's), or cameras
+  double residual_reference_ = 0;         // median of the judged medians
+  std::vector<double> loo_median_;        // per camera, a solve without one
+  std::vector<uint8_t> active_saved_;     // one camera's row of active_
+  uint64_t next_search_frame_ = 0;        // no misfit search before
+  int search_backoff_ = 1;
+  std::vector<uint64_t> next_job_frame_;  // per camera: no job before
+  std::vector<int> job_backoff_;          // per camera: frame sets after a refusal
   int reorientations_ = 0;
   enum : int { kMailIdle, kMailPosted, kMailDone };
   std::atomic<int> mail_{kMailIdle};

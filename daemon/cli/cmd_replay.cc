@@ -248,6 +248,16 @@ int RunReplay(const ReplayArgs& args) {
     offsets[runner.camera_ids()[c]] = sync.clock_offset_ns[c] * 1e-3;
   }
   j["clock_offset_us"] = offsets;
+  // Frame sets in which a camera delivered but was taken out of the network
+  // (moved, or its observations no longer fit its calibration).
+  nlohmann::json out_of_network = nlohmann::json::object();
+  const std::vector<service::CameraCounters> counters = runner.Counters();
+  for (size_t c = 0; c < runner.camera_ids().size() && c < counters.size(); ++c) {
+    if (counters[c].out_of_network_sets > 0) {
+      out_of_network[runner.camera_ids()[c]] = counters[c].out_of_network_sets;
+    }
+  }
+  j["out_of_network"] = out_of_network;
   j["sequence_restarts"] = sync.restarts;
   const output::OutputCounters c = queue.counters();
   j["write_failures"] = c.write_failures;
@@ -359,6 +369,13 @@ int RunReplay(const ReplayArgs& args) {
       std::printf(" %s %+.1f", id.c_str(), us.get<double>());
     }
     std::printf("\n");
+    if (!j["out_of_network"].empty()) {
+      std::printf("  taken out of the network (moved, or not fitting its calibration):");
+      for (const auto& [id, sets] : j["out_of_network"].items()) {
+        std::printf(" %s in %llu frame sets", id.c_str(), sets.get<unsigned long long>());
+      }
+      std::printf("\n");
+    }
     if (j.contains("truth")) {
       const nlohmann::json& t = j["truth"];
       std::printf(

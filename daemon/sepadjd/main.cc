@@ -262,7 +262,7 @@ int Run(const Args& args) {
       std::string message = ready ? "running" : "starting";
       if (runner) {
         const std::vector<service::CameraCounters> counters = runner->Counters();
-        int lost = 0;
+        int lost = 0, out = 0;
         for (size_t j = 0; j < counters.size(); ++j) {
           status.cameras[j].ok = counters[j].ok;
           status.cameras[j].frames = counters[j].frames;
@@ -272,7 +272,15 @@ int Run(const Args& args) {
             message += (lost == 1 ? "; camera lost: " : ", ") + status.cameras[j].camera_id;
           }
         }
-        if (ready && lost > 0) state = output::DaemonState::kDegraded;
+        for (size_t j = 0; j < counters.size(); ++j) {
+          if (!counters[j].ok || !counters[j].out_of_network) continue;
+          ++out;
+          message += (out == 1 ? "; camera out of the network (moved, or its observations no "
+                                 "longer fit; re-orienting): "
+                               : ", ") +
+                     status.cameras[j].camera_id;
+        }
+        if (ready && lost + out > 0) state = output::DaemonState::kDegraded;
       } else {
         for (output::CameraStatusOutput& c : status.cameras) c.frames = frame_sets;
       }
@@ -283,8 +291,8 @@ int Run(const Args& args) {
       char text[160];
       std::snprintf(text, sizeof text, "%.1f frame sets/s, %d targets measured, sigma0 %.3f",
                     status.frame_rate_hz, stats.measured.load(), stats.sigma0.load());
-      // The lost cameras too, where `systemctl status` shows it.
-      const size_t lost_at = message.find("; camera lost: ");
+      // The lost and taken-out cameras too, where `systemctl status` shows it.
+      const size_t lost_at = message.find("; camera ");
       notifier.SetStatus(lost_at == std::string::npos ? std::string(text)
                                                       : text + message.substr(lost_at));
     }

@@ -258,10 +258,11 @@ struct CellRunner::Camera {
   std::vector<int64_t> arrival_ns;
   std::vector<int> free_slots;
   // Counters (any thread).
-  std::atomic<bool> ok{false}, ended{false};
+  std::atomic<bool> ok{false}, ended{false}, out_of_network{false};
   std::atomic<uint64_t> frames{0}, dropped{0}, errors{0};
   std::atomic<int64_t> last_frame_ns{0};
   std::atomic<uint64_t> reopened{0}, reopen_failures{0};
+  std::atomic<uint64_t> out_of_network_sets{0};
   int64_t last_error_log_ns = 0;
   // The running settings (SIGHUP compares with them; config_mutex).
   mutable std::mutex config_mutex;
@@ -394,6 +395,8 @@ std::vector<CameraCounters> CellRunner::Counters() const {
     c.errors = cam->errors.load();
     c.reopened = cam->reopened.load();
     c.reopen_failures = cam->reopen_failures.load();
+    c.out_of_network = cam->out_of_network.load(std::memory_order_relaxed);
+    c.out_of_network_sets = cam->out_of_network_sets.load(std::memory_order_relaxed);
     out.push_back(c);
   }
   return out;
@@ -695,6 +698,11 @@ void CellRunner::ProcessSet(const FrameSet& set, int64_t now_ns) noexcept {
       recorded_time ? set.timestamp_ns : RealtimeNs() - (SteadyNs() - set.timestamp_ns);
   const float sync_us = static_cast<float>((now_ns - first_arrival) / 1e3);
   const output::FrameOutput& out = pipeline_->Process(images_, set.sequence, capture, sync_us);
+  for (size_t j = 0; j < cameras_.size(); ++j) {
+    const bool out = pipeline_->camera_bumped(static_cast<int>(j));
+    cameras_[j]->out_of_network.store(out, std::memory_order_relaxed);
+    if (out) cameras_[j]->out_of_network_sets.fetch_add(1, std::memory_order_relaxed);
+  }
   if (on_frame_) on_frame_(out);
   // The output thread, just woken by the hand-over, runs before this
   // thread starts the next set (when the cores are busy, as in a replay at

@@ -100,6 +100,10 @@ struct CameraCounters {
   uint64_t lost = 0;             // the source's own count
   uint64_t reopened = 0;         // re-opened with new settings (SIGHUP)
   uint64_t reopen_failures = 0;  // new settings that failed (running ones kept)
+  // Delivering, but taken out of the network by the pipeline in the last
+  // frame set: bumped, or its observations no longer fit (being re-oriented).
+  bool out_of_network = false;
+  uint64_t out_of_network_sets = 0;  // frame sets it was taken out of, in all
 };
 
 class CellRunner {

@@ -2,7 +2,9 @@
 // sets in all): the truth is projected with the true poses, centroid noise
 // added, 5% of the detections dropped, distractors added, targets occluded
 // in some cameras for stretches of frames; a part moves; new targets (not
-// in the cell's list) appear mid-sequence; one camera is bumped by 0.5 deg.
+// in the cell's list) appear mid-sequence; one camera is bumped by 0.5 deg
+// (or, in one sequence, its interior orientation changes: fx by 0.2 %, a
+// change its matches survive but its residuals show).
 // The truth label of every detection is kept, and checked against the
 // pipeline's labels (MeasurementPipeline::labels) in every frame set:
 //   - no known id on a detection of another truth target, no new id whose
@@ -13,7 +15,9 @@
 //   - a new target has an id within one frame set of being visible in two
 //     cameras that contribute;
 //   - the bumped camera is taken out at once, re-oriented and contributes
-//     again within a few frame sets, at its true (bumped) pose;
+//     again within a few frame sets, at its true (bumped) pose; the camera
+//     whose interior changed is taken out at once from its residuals and
+//     never rejoins (no pose fits it); no other camera is ever taken out;
 //   - measured coordinates agree with the truth within their covariance.
 #include <gtest/gtest.h>
 
@@ -48,6 +52,7 @@ struct Spec {
   int frames = 300;
   int bump_camera = -1;  // bumped at frames / 2
   double bump_deg = 0.5;
+  double fx_change = 0;  // instead of the bump: its fx x (1 + fx_change)
   uint64_t seed = 1;
 };
 
@@ -137,9 +142,18 @@ Eigen::Vector3d TruthAt(const Scene& s, int i, int k) {
   return i < s.spec.control ? s.xyz[i] : PartPose(k) * s.xyz[i];
 }
 
+bool Changed(const Scene& s, int j, int k) {
+  return j == s.spec.bump_camera && k >= s.spec.frames / 2;
+}
+
 const Rigid3& TruePose(const Scene& s, int j, int k) {
-  return j == s.spec.bump_camera && k >= s.spec.frames / 2 ? s.bumped_pose
-                                                           : s.cameras[j].cam_from_world;
+  return Changed(s, j, k) && s.spec.fx_change == 0 ? s.bumped_pose : s.cameras[j].cam_from_world;
+}
+
+Intrinsics TrueIntrinsics(const Scene& s, int j, int k) {
+  Intrinsics in = s.cameras[j].intrinsics;
+  if (Changed(s, j, k)) in[opencv_index::kFx] *= 1 + s.spec.fx_change;
+  return in;
 }
 
 struct FrameDets {
@@ -154,6 +168,7 @@ FrameDets Simulate(const Scene& s, int k, Rng& rng) {
   f.truth.resize(nc);
   for (int j = 0; j < nc; ++j) {
     const Camera& c = s.cameras[j];
+    const Intrinsics intrinsics = TrueIntrinsics(s, j, k);
     std::vector<Detection> d;
     std::vector<int> t;
     for (int i = 0; i < s.n(); ++i) {
@@ -162,7 +177,7 @@ FrameDets Simulate(const Scene& s, int k, Rng& rng) {
       if (k >= s.hidden_from[h] && k < s.hidden_to[h]) continue;
       if (rng.Bernoulli(0.05)) continue;  // dropped
       const std::optional<Eigen::Vector2d> uv =
-          Project(c.intrinsics, TruePose(s, j, k) * TruthAt(s, i, k));
+          Project(intrinsics, TruePose(s, j, k) * TruthAt(s, i, k));
       if (!uv || uv->x() < 2 || uv->y() < 2 || uv->x() > c.width - 3 || uv->y() > c.height - 3) {
         continue;
       }
@@ -227,8 +242,9 @@ double AngleDeg(const Eigen::Matrix3d& a, const Eigen::Matrix3d& b) {
 struct Figures {
   long labels = 0, wrong = 0, distractor_labels = 0, junk_ids = 0, junk_emitted = 0, duplicates = 0;
   int new_acquired = 0, worst_latency = -1, worst_output_latency = -1, bump_detected_after = -1,
-      rejoined_after = -1;
+      rejoined_after = -1, false_bumps = 0, reorientations = 0;
   double pose_error_deg = -1;
+  double worst_healthy_ratio = 0;
   double chi2 = 0;
   long coordinates = 0, big = 0;
 };
@@ -295,6 +311,29 @@ Figures RunSequence(const Spec& spec) {
     if (spec.bump_camera >= 0 && pipeline->camera_bumped(spec.bump_camera)) {
       std::this_thread::sleep_for(std::chrono::milliseconds(20));
     }
+    for (int j = 0; j < spec.cameras; ++j) {
+      if (pipeline->camera_bumped(j) && !(j == spec.bump_camera && k >= kb)) {
+        ++fig.false_bumps;
+        std::printf("frame %d: camera %d taken out (residual median %.2f, reference %.2f)\n", k, j,
+                    pipeline->residual_median(j), pipeline->residual_reference());
+      }
+    }
+    // The residual medians of the cameras that were not changed, against
+    // the median of the others' (the pipeline's test: a margin figure).
+    for (int j = 0; j < spec.cameras; ++j) {
+      if (j == spec.bump_camera && k >= kb) continue;
+      const double mine = pipeline->residual_median(j);
+      std::vector<double> others;
+      for (int q = 0; q < spec.cameras; ++q) {
+        if (q != j && pipeline->residual_median(q) >= 0)
+          others.push_back(pipeline->residual_median(q));
+      }
+      if (mine < 0 || others.size() < 2) continue;
+      std::sort(others.begin(), others.end());
+      const size_t h = others.size() / 2;
+      const double med = others.size() % 2 ? others[h] : 0.5 * (others[h - 1] + others[h]);
+      fig.worst_healthy_ratio = std::max(fig.worst_healthy_ratio, mine / std::max(med, 1.0));
+    }
     if (spec.bump_camera >= 0 && k >= kb) {
       if (fig.bump_detected_after < 0 && pipeline->camera_bumped(spec.bump_camera)) {
         fig.bump_detected_after = k - kb;
@@ -334,6 +373,7 @@ Figures RunSequence(const Spec& spec) {
     const int reported = reported_at[i] < 0 ? 1 << 20 : reported_at[i] - visible_since[i];
     fig.worst_output_latency = std::max(fig.worst_output_latency, reported);
   }
+  fig.reorientations = pipeline->reorientations();
   if (spec.bump_camera >= 0) {
     fig.pose_error_deg =
         AngleDeg(pipeline->network().cameras[spec.bump_camera].cam_from_world.rotation,
@@ -344,13 +384,15 @@ Figures RunSequence(const Spec& spec) {
       "%ld of tracked ids on glints, %ld duplicates; %d new targets, worst latency %d frame sets "
       "(labels), "
       "%d (output); %ld tentative ids on glints only, %ld of them reported; bump detected after "
-      "%d, rejoined after %d frame sets, pose error %.5f deg; chi^2 per coordinate %.2f (%ld "
+      "%d, rejoined after %d frame sets, %d re-orientations, pose error %.5f deg, %d cameras "
+      "taken out wrongly, worst residual ratio of the others %.2f; chi^2 per coordinate %.2f (%ld "
       "coordinates, %ld targets above 30)\n",
       spec.cameras, spec.control, spec.part, spec.fresh, spec.frames, fig.labels, fig.wrong,
       fig.distractor_labels, fig.duplicates, fig.new_acquired, fig.worst_latency,
       fig.worst_output_latency, fig.junk_ids, fig.junk_emitted, fig.bump_detected_after,
-      fig.rejoined_after, fig.pose_error_deg, fig.coordinates ? fig.chi2 / fig.coordinates : 0.0,
-      fig.coordinates, fig.big);
+      fig.rejoined_after, fig.reorientations, fig.pose_error_deg, fig.false_bumps,
+      fig.worst_healthy_ratio, fig.coordinates ? fig.chi2 / fig.coordinates : 0.0, fig.coordinates,
+      fig.big);
   return fig;
 }
 
@@ -367,8 +409,15 @@ void Check(const Spec& spec, const Figures& fig) {
   EXPECT_LE(fig.worst_latency, 1);
   EXPECT_LE(fig.worst_output_latency, 1);
   EXPECT_EQ(fig.junk_emitted, 0);
-  if (spec.bump_camera >= 0 && spec.bump_deg < 0.1) {
+  EXPECT_EQ(fig.false_bumps, 0);
+  if (spec.bump_camera >= 0 && spec.fx_change != 0) {
+    // Matched, but no pose fits it: out at once from its residuals, for good.
+    EXPECT_EQ(fig.bump_detected_after, 0);
+    EXPECT_EQ(fig.rejoined_after, -1);
+    EXPECT_EQ(fig.reorientations, 0);
+  } else if (spec.bump_camera >= 0 && spec.bump_deg < 0.1) {
     // Within the gate: the network re-orients it every frame set anyway.
+    EXPECT_EQ(fig.bump_detected_after, -1);
     EXPECT_LT(fig.pose_error_deg, 0.01);
   } else if (spec.bump_camera >= 0) {
     EXPECT_EQ(fig.bump_detected_after, 0);
@@ -432,6 +481,22 @@ TEST(CorrespondenceSequence, SmallBumpIsAbsorbed) {
   spec.bump_camera = 1;
   spec.bump_deg = 0.03;
   spec.seed = 41;
+  Check(spec, RunSequence(spec));
+}
+
+// A changed interior orientation (fx by 0.2 %: up to ~2 px at the image's
+// edge, ~0.5 px after the adjustment re-orients the camera, 15-20 sigma):
+// most of its targets still match, so only the residuals can show it.
+TEST(CorrespondenceSequence, ChangedInteriorIsTakenOutByItsResiduals) {
+  Spec spec;
+  spec.cameras = 5;
+  spec.control = 16;
+  spec.part = 60;
+  spec.fresh = 10;
+  spec.frames = 200;
+  spec.bump_camera = 3;
+  spec.fx_change = 0.002;
+  spec.seed = 43;
   Check(spec, RunSequence(spec));
 }
 

@@ -1,7 +1,8 @@
 // `sepadj replay` as a process on a rendered recording: every frame set
 // processed, the results file within 0.05 mm of the truth (and the same
-// with --preload), the summary's counts and latencies, and clear errors for a recording that does
-// not fit the cell.
+// with --preload), the summary's counts and latencies, a camera whose
+// calibration no longer fits taken out, and clear errors for a recording
+// that does not fit the cell.
 #include <gtest/gtest.h>
 
 #include <cstdio>
@@ -149,6 +150,54 @@ TEST_F(ReplayCliTest, ScoresListedAndNewTargetsAgainstTheGroundTruth) {
   EXPECT_GE(found.at("points").get<int>(), 12 * 18) << found.dump();
   EXPECT_LT(found.at("rms_3d").get<double>(), 0.05);
   EXPECT_LT(found.at("normalised_rms").get<double>(), 1.6);
+}
+
+// The demo cell rendered with cam3's fx 0.4 % longer than its cell file
+// says (a knocked lens, a focus change) and replayed with the cell file:
+// its targets still match within the gate, but no pose fits them. With
+// four cameras its error spreads into the other three (3D error RMS 0.24
+// mm, sigma0 6.7 if it stays in; none of them stands out), so it is found
+// by solving without each camera in turn, and taken out of the network in
+// every frame set (summary: out_of_network); the other three measure the
+// part as well as four do.
+TEST_F(ReplayCliTest, CameraWhoseInteriorChangedIsTakenOutOfTheNetwork) {
+  const std::string demo = ReadFile(std::string(SEPADJ_SOURCE_DIR) + "/config/demo.yaml");
+  const std::string nominal = "intrinsics: {fx: 1400, fy: 1400, cx: 511.5, cy: 511.5}";
+  const size_t cam3 = demo.rfind(nominal);
+  ASSERT_NE(cam3, std::string::npos);
+  ASSERT_NE(demo.find("  - id: cam3"), std::string::npos);
+  ASSERT_LT(demo.find("  - id: cam3"), cam3);
+  std::string changed = demo;
+  changed.replace(cam3, nominal.size(), "intrinsics: {fx: 1405.6, fy: 1400, cx: 511.5, cy: 511.5}");
+  auto absolute_profile = [](std::string text) {
+    const std::string profile = "profile: cyclonedds-loopback.xml";
+    const size_t at = text.find(profile);
+    if (at != std::string::npos) {
+      text.replace(
+          at, profile.size(),
+          "profile: " + std::string(SEPADJ_SOURCE_DIR) + "/config/cyclonedds-loopback.xml");
+    }
+    return text;
+  };
+  const fs::path rendered = dir_ / "rendered.yaml", config = dir_ / "cell.yaml", rec = dir_ / "rec";
+  std::ofstream(rendered) << absolute_profile(changed);
+  std::ofstream(config) << absolute_profile(demo);
+  ChildProcess sim({SEPADJ_CLI, "simulate", "--config", rendered.string(), "--recording",
+                    rec.string(), "--frames", "12"});
+  const std::string sim_out = sim.ReadAll();
+  ASSERT_EQ(sim.Wait(), 0) << sim_out;
+  ChildProcess replay({SEPADJ_CLI, "replay", rec.string(), "--config", config.string(), "--json"});
+  const std::string out = replay.ReadAll();
+  ASSERT_EQ(replay.Wait(), 0) << out;
+  const nlohmann::json summary = nlohmann::json::parse(out);
+  EXPECT_EQ(summary.at("frame_sets"), 12);
+  EXPECT_EQ(summary.at("out_of_network"), nlohmann::json({{"cam3", 12}})) << out;
+  EXPECT_EQ(summary.at("camera_missing"), 12);
+  const nlohmann::json& truth = summary.at("truth");
+  EXPECT_EQ(truth.at("points").get<int>(), 12 * 24) << truth.dump();
+  EXPECT_LT(truth.at("rms_3d").get<double>(), 0.05);  // mm
+  EXPECT_LT(truth.at("normalised_rms").get<double>(), 1.6);
+  EXPECT_LT(summary.at("sigma0_median").get<double>(), 1.5);
 }
 
 TEST_F(ReplayCliTest, RecordingWithoutTheCellsCameraIsRefused) {

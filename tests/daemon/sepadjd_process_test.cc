@@ -388,6 +388,60 @@ TEST_F(SepadjdTest, CameraThatStopsIsReportedLostOthersMeasureItComesBack) {
   EXPECT_GE(measured, targets * 97 / 100) << measured << " of " << targets;
 }
 
+TEST_F(SepadjdTest, CameraThatNoLongerFitsIsReportedOutOfTheNetwork) {
+  // The demo cell rendered with cam3's fx 0.4 % longer than the cell file
+  // says: cam3 delivers and its targets match, but no pose fits them; it is
+  // taken out of the network, systemd's STATUS= says so (from the message
+  // of the DDS status, which is then DEGRADED), it is not reported lost,
+  // the frames carry kFrameCameraMissing and the other cameras measure.
+  const fs::path rec = dir_ / "rec", cell = dir_ / "cell.yaml", rendered = dir_ / "rendered.yaml",
+                 results = dir_ / "r.jsonl";
+  const std::string text = CellYaml(results, 30);
+  const std::string nominal = "intrinsics: {fx: 1400, fy: 1400, cx: 511.5, cy: 511.5}";
+  const size_t cam3 = text.rfind(nominal);
+  ASSERT_NE(cam3, std::string::npos);
+  std::string changed = text;
+  changed.replace(cam3, nominal.size(), "intrinsics: {fx: 1405.6, fy: 1400, cx: 511.5, cy: 511.5}");
+  std::ofstream(cell) << text;
+  std::ofstream(rendered) << changed;
+  {
+    ChildProcess sim({SEPADJ_CLI, "simulate", "--config", rendered.string(), "--recording",
+                      rec.string(), "--frames", "60"},
+                     true);
+    const std::string out = sim.ReadAll();
+    ASSERT_EQ(sim.Wait(), 0) << out;
+  }
+  NotifySocket notify(dir_ / "notify");
+  ASSERT_TRUE(notify.bound());
+  const auto process = StartUnderNotify(
+      {SEPADJD, "--config", cell.string(), "--recording", rec.string()}, dir_ / "notify");
+  ChildProcess& daemon = *process;
+  ASSERT_GT(daemon.pid(), 0);
+  EXPECT_TRUE(notify.WaitFor("READY=1"));
+  EXPECT_TRUE(
+      notify.WaitFor("camera out of the network (moved, or its observations no longer "
+                     "fit; re-orienting): cam3"));
+  EXPECT_TRUE(notify.WaitFor("STOPPING=1"));
+  const std::string log = daemon.ReadAll();
+  EXPECT_EQ(daemon.Wait(), 0) << log;
+  for (const std::string& m : notify.messages()) {
+    EXPECT_EQ(m.find("camera lost"), std::string::npos) << m;  // it delivers
+  }
+  const std::vector<std::string> lines = SplitLines(ReadFile(results));
+  ASSERT_EQ(lines.size(), 60u);
+  for (size_t k = 0; k < lines.size(); ++k) {
+    const nlohmann::json j = nlohmann::json::parse(lines[k]);
+    EXPECT_EQ(j.at("flags").get<uint32_t>() & 0x1, 0x1u) << "frame " << k;
+    int measured = 0;
+    for (const nlohmann::json& t : j.at("targets")) {
+      if (!(t.at("flags").get<uint32_t>() & 0x1)) continue;
+      ++measured;
+      EXPECT_LE(t.at("rays").get<int>(), 3) << "frame " << k;
+    }
+    EXPECT_GE(measured, 20) << "frame " << k;
+  }
+}
+
 TEST_F(SepadjdTest, DemoCellOverDdsAgreesWithResultsAndGroundTruth) {
   // The demo cell rendered into a recording (sepadj simulate), measured by
   // sepadjd playing it at the recorded pace, received over loopback DDS by
