@@ -13,8 +13,11 @@
 //   BM_PipelineTracked         ProcessDetections of the measurement pipeline
 //                              (known-target matching, the new-target search
 //                              on the unused detections, accelerated
-//                              adjustment, output); correspond_us counter:
-//                              its correspondence stage
+//                              adjustment, output); correspond_us and
+//                              adjust_us counters: its correspondence and
+//                              adjustment stages (medians); argument: bump
+//                              detection on (1: the residual judgement after
+//                              the solve is in adjust_us) or off (0)
 // Counters: targets (matched / found per set), ratio_to_memcpy in the
 // matcher benchmarks is computed by hand from the medians (README).
 //
@@ -178,22 +181,27 @@ void BM_PipelineTracked(benchmark::State& state) {
   o.multiview.epipolar_gate_px = 0.5;
   o.multiview.reprojection_gate_px = 0.5;
   o.threads = 1;
+  o.bump.enabled = state.range(0) != 0;
   auto p = MeasurementPipeline::Create(s.cameras, cell, o).value();
   std::vector<CameraDetections> in;
   for (int j = 0; j < kCameras; ++j) in.push_back({true, s.detections[j]});
   for (int k = 0; k < 3; ++k) p->ProcessDetections(in, k, 0);
-  std::vector<double> correspond;
+  std::vector<double> correspond, adjust;
   correspond.reserve(static_cast<size_t>(state.max_iterations));
+  adjust.reserve(static_cast<size_t>(state.max_iterations));
   uint64_t k = 3;
   for (auto _ : state) {
     const output::FrameOutput& f = p->ProcessDetections(in, k++, 0);
     correspond.push_back(f.solver.latency.correspond);
+    adjust.push_back(f.solver.latency.adjust);
   }
-  std::nth_element(correspond.begin(), correspond.begin() + correspond.size() / 2,
-                   correspond.end());
+  for (auto* v : {&correspond, &adjust}) {
+    std::nth_element(v->begin(), v->begin() + v->size() / 2, v->end());
+  }
   state.counters["correspond_us"] = correspond[correspond.size() / 2];
+  state.counters["adjust_us"] = adjust[adjust.size() / 2];
 }
-BENCHMARK(BM_PipelineTracked);
+BENCHMARK(BM_PipelineTracked)->Arg(1)->Arg(0);
 
 }  // namespace
 }  // namespace sepadj

@@ -572,7 +572,7 @@ const output::FrameOutput& MeasurementPipeline::Measure(Clock0 t0, Clock0 t1,
   for (int i = 0; i < points_; ++i) previous_xyz_[i] = network_.points[i].xyz;
   for (int j = 0; j < n_cameras; ++j) previous_pose_[j] = network_.cameras[j].cam_from_world;
   const Solution* solved = &adjuster_.Solve(&network_, active_);
-  int misfits = JudgeResiduals(*solved, options_.bump.enabled);
+  int misfits = options_.bump.enabled ? JudgeResiduals(*solved, true) : kResidualsFit;
   if (misfits == kResidualsSuspect) {
     misfits = 0;
     if (frame_count_ >= next_search_frame_) {

@@ -215,8 +215,8 @@ class MeasurementPipeline {
   // Re-orientations accepted so far (all cameras).
   int reorientations() const { return reorientations_; }
   // Per camera, from the last frame set: the median of its normalised
-  // residuals |v / sigma_px| after the solve (-1: not judged), and the
-  // median of the judged cameras' medians.
+  // residuals |v / sigma_px| after the solve (-1: not judged; never with
+  // bump detection off), and the median of the judged cameras' medians.
   double residual_median(int camera) const { return residual_median_[camera]; }
   double residual_reference() const { return residual_reference_; }
   const MultiViewSummary& multiview_summary() const { return multiview_.summary(); }
