@@ -122,6 +122,10 @@ class SeparateAdjuster {
   // kSeparate or kAccelerated.
   Status SetOptions(const AdjustmentOptions& options);
   const AdjustmentOptions& options() const { return options_; }
+  // The time budget of the next solves (options().time_budget_us; 0:
+  // none), for a caller that splits one frame's budget over several
+  // solves. No allocation; SetOptions sets it again.
+  void SetTimeBudget(double us) { options_.time_budget_us = us; }
 
   // Builds the observation index of `network`'s structure (which cameras see
   // which points, groups, unknowns, the observations' sigma_px) and sizes

@@ -571,12 +571,25 @@ const output::FrameOutput& MeasurementPipeline::Measure(Clock0 t0, Clock0 t1,
   // 3. The adjustment, warm from the previous frame set.
   for (int i = 0; i < points_; ++i) previous_xyz_[i] = network_.points[i].xyz;
   for (int j = 0; j < n_cameras; ++j) previous_pose_[j] = network_.cameras[j].cam_from_world;
+  const double budget_us = options_.adjustment.time_budget_us;  // 0: none
+  adjuster_.SetTimeBudget(budget_us);
   const Solution* solved = &adjuster_.Solve(&network_, active_);
   int misfits = options_.bump.enabled ? JudgeResiduals(*solved, true) : kResidualsFit;
+  // What is left of the frame's solver budget, for the solves below.
+  auto budget_left = [&] { return budget_us - Micros(t2, Clock::now()); };
   if (misfits == kResidualsSuspect) {
     misfits = 0;
-    if (frame_count_ >= next_search_frame_) {
+    // A solve without each judged camera, then the final one, within the
+    // budget: searched only when each can have at least the time the first
+    // solve took (else in a later frame set).
+    int judged = 0;
+    for (int j = 0; j < n_cameras; ++j) judged += residual_median_[j] >= 0 ? 1 : 0;
+    const double share = budget_us > 0 ? budget_left() / (judged + 1) : 0;
+    const bool time = budget_us == 0 || share >= Micros(t2, Clock::now());
+    if (time && frame_count_ >= next_search_frame_) {
+      adjuster_.SetTimeBudget(share);
       const int misfit = FindMisfit();
+      adjuster_.SetTimeBudget(budget_us > 0 ? std::max(budget_left(), 1.0) : 0);
       if (misfit >= 0) {
         bumped_[misfit] = 1;
         misfits = 1;
@@ -609,6 +622,7 @@ const output::FrameOutput& MeasurementPipeline::Measure(Clock0 t0, Clock0 t1,
       const auto first = active_.begin() + static_cast<ptrdiff_t>(j) * points_;
       cameras_used += std::find(first, first + points_, 1) != first + points_ ? 1 : 0;
     }
+    adjuster_.SetTimeBudget(budget_us > 0 ? std::max(budget_left(), 1.0) : 0);
     solved = &adjuster_.Solve(&network_, active_);
     JudgeResiduals(*solved, false);
   }
