@@ -79,9 +79,11 @@
 // leaving out any other camera, is taken out as bumped, and the frame set
 // is solved without it, from the state before the solve, so that its
 // observations never reach a published coordinate. Otherwise nothing is
-// taken out and the search waits 1, 2, 4 ... 256 frame sets. Judged with
-// at least bump.min_projected observations per camera and at least three
-// cameras judged.
+// taken out and the search waits 1, 2, 4 ... 256 frame sets. The search
+// and the solve after it share what is left of the solver's time budget
+// (searched only when each solve can have the time the first took).
+// Judged with at least bump.min_projected observations per camera and at
+// least three cameras judged.
 //
 // ProcessDetections() runs the same stages from given detections (no
 // centroiding): tests and benchmarks drive correspondence and adjustment
