@@ -86,6 +86,44 @@ inline bool AnyAbove256(const Pixel* p, const Pixel* t) {
 #endif
 }
 
+#if defined(__AVX2__)
+// Bytes of 32 pixels as 0xFF where bit i of `bits` is set.
+inline __m256i ExpandBits32(uint32_t bits) {
+  const __m256i index = _mm256_setr_epi8(0, 0, 0, 0, 0, 0, 0, 0, 1, 1, 1, 1, 1, 1, 1, 1, 2, 2, 2, 2,
+                                         2, 2, 2, 2, 3, 3, 3, 3, 3, 3, 3, 3);
+  const __m256i bit = _mm256_set1_epi64x(static_cast<int64_t>(0x8040201008040201ull));
+  const __m256i spread = _mm256_shuffle_epi8(_mm256_set1_epi32(static_cast<int32_t>(bits)), index);
+  return _mm256_cmpeq_epi8(_mm256_and_si256(spread, bit), bit);
+}
+
+// Largest of the 64 Mono8 pixels p[i] whose bit i of `segment` is set (0
+// if none): one run's part of a scan block, without a loop over its pixels
+// (whose varying lengths cost mispredicted branches).
+inline int SegmentPeak8(const uint8_t* p, uint64_t segment) {
+  const __m256i a = _mm256_and_si256(_mm256_loadu_si256(reinterpret_cast<const __m256i*>(p)),
+                                     ExpandBits32(static_cast<uint32_t>(segment)));
+  const __m256i b = _mm256_and_si256(_mm256_loadu_si256(reinterpret_cast<const __m256i*>(p + 32)),
+                                     ExpandBits32(static_cast<uint32_t>(segment >> 32)));
+  const __m256i m = _mm256_max_epu8(a, b);
+  __m128i x = _mm_max_epu8(_mm256_castsi256_si128(m), _mm256_extracti128_si256(m, 1));
+  x = _mm_max_epu8(x, _mm_srli_si128(x, 8));
+  x = _mm_max_epu8(x, _mm_srli_si128(x, 4));
+  x = _mm_max_epu8(x, _mm_srli_si128(x, 2));
+  x = _mm_max_epu8(x, _mm_srli_si128(x, 1));
+  return _mm_cvtsi128_si32(x) & 0xFF;
+}
+
+// Bit i: p[i] >= max_value, for 64 Mono8 pixels.
+inline uint64_t AtLeastMask8(const uint8_t* p, uint8_t max_value) {
+  const __m256i t = _mm256_set1_epi8(static_cast<char>(max_value));
+  auto half = [&](const uint8_t* q) {
+    const __m256i x = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(q));
+    return static_cast<uint32_t>(_mm256_movemask_epi8(_mm256_cmpeq_epi8(_mm256_max_epu8(x, t), x)));
+  };
+  return static_cast<uint64_t>(half(p)) | (static_cast<uint64_t>(half(p + 32)) << 32);
+}
+#endif
+
 // sum_{x=0}^{n} x^k for k = 1, 2 (polynomial identities, valid for any
 // integer n; exact).
 inline int64_t Sum1(int64_t n) { return n * (n + 1) / 2; }
@@ -523,16 +561,44 @@ bool CentroidDetector::ScanRuns(const ImageView& frame, int u0, int v0, int u1, 
         continue;
       }
       // Runs from the block's bit mask: only the pixels of runs are read
-      // one by one.
+      // one by one (Mono8 and a whole block: by masks of the block).
+#if defined(__AVX2__)
+      constexpr bool kVectorPeak = sizeof(Pixel) == 1;
+#else
+      constexpr bool kVectorPeak = false;
+#endif
+      const bool vector_peak = kVectorPeak && b + kBlock <= width_;
+      uint64_t saturated_mask = 0;
+#if defined(__AVX2__)
+      if constexpr (kVectorPeak) {
+        if (vector_peak) {
+          saturated_mask = AtLeastMask8(reinterpret_cast<const uint8_t*>(row + b),
+                                        static_cast<uint8_t>(max_value));
+        }
+      }
+#endif
       int i = 0;
       while (i < n && ok) {
         if (open) {
           const uint64_t below = ~mask >> i;
           const int length = below == 0 ? kBlock - i : __builtin_ctzll(below);
-          for (int u = b + i; u < b + i + length; ++u) {
-            const int x = row[u];
-            peak = std::max(peak, x);
-            saturated += x >= max_value;
+#if defined(__AVX2__)
+          if constexpr (kVectorPeak) {
+            if (vector_peak) {
+              const uint64_t segment =
+                  (length == kBlock ? ~uint64_t{0} : (uint64_t{1} << length) - 1) << i;
+              peak =
+                  std::max(peak, SegmentPeak8(reinterpret_cast<const uint8_t*>(row + b), segment));
+              saturated += __builtin_popcountll(saturated_mask & segment);
+            }
+          }
+#endif
+          if (!vector_peak) {
+            for (int u = b + i; u < b + i + length; ++u) {
+              const int x = row[u];
+              peak = std::max(peak, x);
+              saturated += x >= max_value;
+            }
           }
           i += length;
           if (i < n) close(b + i - 1);

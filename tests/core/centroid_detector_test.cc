@@ -371,6 +371,77 @@ TEST(CentroidDetector, SaturatedTargetsAreRejectedUnlessAllowed) {
   EXPECT_LT((lenient.detections()[0].uv - Eigen::Vector2d(200, 150)).norm(), 0.02);
 }
 
+TEST(CentroidDetector, PeaksAndSaturatedCountsAreThoseOfTheBlobsOwnPixels) {
+  // The Mono8 scan takes a run's peak and its pixels at the format's
+  // maximum from masks of its 64-pixel block (the frame's last, partial
+  // block pixel by pixel). Pairs of targets 16 px apart in a row, the one
+  // on the left brighter, so that a block holds pixels of both: each
+  // detection's peak must be the largest pixel of its own 8-connected
+  // component of `pixel > ThresholdAt(u, v)`, and the saturated-pixel
+  // filter must count the component's own pixels at 255. Pairs within a
+  // block, across block borders (64, 128, 320) and across the border of the
+  // partial block (384..399).
+  RenderOptions o = ExposureOptions(PixelFormat::kMono8, 3000, 100);
+  std::vector<ImageBlob> blobs;
+  const double left_x[] = {20, 56, 120, 200, 312, 368};
+  const double signal[] = {3900, 4500, 6000, 2000, 8000, 4100};
+  for (int k = 0; k < 6; ++k) {
+    const double y = 30 + 45 * k;
+    blobs.push_back({{left_x[k], y}, 4, 4, 0, signal[k]});
+    blobs.push_back({{left_x[k] + 16, y}, 4, 4, 0, signal[k] * 0.4});
+  }
+  const RenderedFrame frame = BlobFrame(blobs, o);
+  DetectorOptions options = OptionsFor(o);
+  options.max_saturated_px = 1000;
+  CentroidDetector lenient = MakeDetector(options, 400, 300);
+  ASSERT_TRUE(lenient.Detect(frame.view()).ok());
+  auto reasons = [](const DetectionSummary& summary) {
+    std::string text;
+    for (int r = 0; r < kRejectReasonCount; ++r) {
+      text += " " + std::string(RejectReasonName(static_cast<RejectReason>(r))) + " " +
+              std::to_string(summary.rejected[r]);
+    }
+    return text;
+  };
+  ASSERT_EQ(lenient.summary().accepted, 12) << reasons(lenient.summary());
+  cv::Mat image(300, 400, CV_8UC1, const_cast<uint8_t*>(frame.mono8.data()));
+  cv::Mat above(300, 400, CV_8U);
+  for (int v = 0; v < 300; ++v) {
+    for (int u = 0; u < 400; ++u) {
+      above.at<uint8_t>(v, u) = image.at<uint8_t>(v, u) > lenient.ThresholdAt(u, v) ? 255 : 0;
+    }
+  }
+  cv::Mat labels;
+  const int n = cv::connectedComponents(above, labels, 8);
+  std::vector<int> peak(n, 0), saturated(n, 0);
+  for (int v = 0; v < 300; ++v) {
+    for (int u = 0; u < 400; ++u) {
+      const int l = labels.at<int>(v, u), x = image.at<uint8_t>(v, u);
+      peak[l] = std::max(peak[l], x);
+      saturated[l] += x == 255;
+    }
+  }
+  int with_few = 0, with_many = 0, dim_beside_brighter = 0;
+  for (const Detection& d : lenient.detections()) {
+    const int l = labels.at<int>(static_cast<int>(std::lround(d.uv.y())),
+                                 static_cast<int>(std::lround(d.uv.x())));
+    ASSERT_GT(l, 0);
+    EXPECT_EQ(d.peak, peak[l]) << "at " << d.uv.transpose();
+    with_few += saturated[l] > 0 && saturated[l] <= 4;
+    with_many += saturated[l] > 4;
+    dim_beside_brighter += peak[l] < 255;
+  }
+  EXPECT_GT(with_few, 0);
+  EXPECT_GT(with_many, 0);
+  EXPECT_GE(dim_beside_brighter, 6);
+  options.max_saturated_px = 4;
+  CentroidDetector strict = MakeDetector(options, 400, 300);
+  ASSERT_TRUE(strict.Detect(frame.view()).ok());
+  EXPECT_EQ(strict.summary().rejected[static_cast<int>(RejectReason::kSaturated)], with_many);
+  EXPECT_EQ(strict.summary().accepted, 12 - with_many);
+  std::printf("  %d of 12 targets with 1-4 saturated pixels, %d with more\n", with_few, with_many);
+}
+
 TEST(CentroidDetector, WindowedModeFindsThePredictedTargetsExactlyAsTheFullFrame) {
   TargetFieldOptions fo;
   fo.width = 640;
