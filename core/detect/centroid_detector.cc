@@ -862,46 +862,52 @@ bool CentroidDetector::Measure(const ImageView& frame, const Blob& blob,
           pass == 0 ? std::numeric_limits<float>::infinity() : static_cast<float>(4 * noise);
       const F8 fq0 = Splat(static_cast<float>(q0)), fp1 = Splat(static_cast<float>(p1));
       F8 n{}, sx{}, sy{}, sxx{}, sxy{}, syy{}, r0{}, rx{}, ry{}, rr{};
-      for (int v = bv0; v <= bv1; ++v) {
-        const double dy = v - c0.y();
-        if (dy * dy > out2) continue;
-        const Pixel* row = row_at(v);
-        // The ring's pixels of this row, ring_in^2 < r^2 <= ring_out^2: a
-        // mask over the ring's bounding square (as cheap as the exact chords
-        // at 8 pixels a step, and no square roots).
-        const F8 fdy = Splat(static_cast<float>(dy));
-        const F8 dy2 = fdy * fdy;
-        const F8 py = fq0 + static_cast<float>(p2 * dy);
-        F8 dx = kLane + static_cast<float>(bu0 - c0.x());
-        // Groups of 8 with no pixel in the ring (outside its outer chord, or
-        // within the inner one, with a margin far above the rounding of r^2)
-        // would only add zeros: skipped.
-        const double outer_half = std::sqrt(out2 - dy * dy) + 1e-3;
-        const double inner_half = dy * dy < in2 ? std::sqrt(in2 - dy * dy) - 1e-3 : 0.0;
-        for (int u = bu0; u <= bu1; u += 8, dx += 8.0f) {
-          const double first = u - c0.x(), last = first + 7;
-          if (last < -outer_half || first > outer_half ||
-              (first > -inner_half && last < inner_half)) {
-            continue;
+      // The sums of terms in dy are folded in once a row (dy is constant
+      // along it): six accumulators in the loop, not ten (with ten the
+      // compiler keeps some in memory, a store and a load in their chains).
+      auto ring_pass = [&](auto robust_pass) {
+        for (int v = bv0; v <= bv1; ++v) {
+          const double dy = v - c0.y();
+          if (dy * dy > out2) continue;
+          const Pixel* row = row_at(v);
+          // The ring's pixels of this row, ring_in^2 < r^2 <= ring_out^2: a
+          // mask over the ring's bounding square (exact chords do not pay:
+          // their scalar work per row costs more than the lanes they save).
+          const F8 fdy = Splat(static_cast<float>(dy));
+          const F8 dy2 = fdy * fdy;
+          const F8 py = fq0 + static_cast<float>(p2 * dy);
+          F8 dx = kLane + static_cast<float>(bu0 - c0.x());
+          F8 n_row{}, sx_row{}, r0_row{};
+          // Every group of the row, also those with no pixel in the ring
+          // (zeros only): a test to skip them costs more in mispredicted
+          // branches than their arithmetic.
+          for (int u = bu0; u <= bu1; u += 8, dx += 8.0f) {
+            const F8 r2 = dx * dx + dy2;
+            const F8 x = Load8(row, u, width, ref);
+            // (Lanes past bu1 are farther than ring_out: no count test.)
+            I8 keep = (r2 > fin2) & (r2 <= fout2);
+            if constexpr (decltype(robust_pass)::value) keep &= x - (py + fp1 * dx) <= cut;
+            const F8 xk = Select(keep, x), dxk = Select(keep, dx);
+            n_row += Select(keep, Splat(1.0f));
+            sx_row += dxk;
+            sxx += dxk * dx;
+            r0_row += xk;
+            rx += xk * dx;
+            rr += xk * x;
           }
-          const F8 r2 = dx * dx + dy2;
-          const F8 x = Load8(row, u, width, ref);
-          // (Lanes past bu1 are farther than ring_out: no count test.)
-          I8 keep = (r2 > fin2) & (r2 <= fout2);
-          if (pass != 0) keep &= x - (py + fp1 * dx) <= cut;  // (the first pass keeps all)
-          const F8 one = Select(keep, Splat(1.0f)), xk = Select(keep, x);
-          const F8 dxk = Select(keep, dx), dyk = Select(keep, fdy);
-          n += one;
-          sx += dxk;
-          sy += dyk;
-          sxx += dxk * dx;
-          sxy += dxk * fdy;
-          syy += dyk * fdy;
-          r0 += xk;
-          rx += xk * dx;
-          ry += xk * fdy;
-          rr += xk * x;
+          n += n_row;
+          sx += sx_row;
+          r0 += r0_row;
+          sy += n_row * fdy;
+          syy += n_row * dy2;
+          sxy += sx_row * fdy;
+          ry += r0_row * fdy;
         }
+      };
+      if (pass == 0) {
+        ring_pass(std::false_type{});  // (the first pass keeps all)
+      } else {
+        ring_pass(std::true_type{});
       }
       const double tn = Total(n);
       if (tn < 8) {
@@ -1015,10 +1021,19 @@ bool CentroidDetector::Measure(const ImageView& frame, const Blob& blob,
           const F8 py = fq0 + static_cast<float>(p2 * dy);
           const Pixel* row = row_at(v);
           F8 dx = kLane + static_cast<float>(ru0 - c0.x()), pos = kLane;
+          // Sums of J dx^k along the row; the terms in dy are folded in at
+          // its end (as in the ring: six accumulators in the loop, not 13).
+          F8 j_row{}, jx_row{}, jxx_row{}, aw_row{};
           for (int u = ru0; u <= ru1; u += 8, dx += 8.0f, pos += 8.0f) {
             const F8 j = Load8(row, u, width, ref) - (py + fp1 * dx);
-            if (box_row)
-              moments(dx, fdy, j, (pos >= box_first) & (pos <= box_last) & (j > step_dn));
+            if (box_row) {
+              const F8 jm = Select((pos >= box_first) & (pos <= box_last) & (j > step_dn), j);
+              const F8 jx = jm * dx, jxx = jx * dx;
+              j_row += jm;
+              jx_row += jx;
+              jxx_row += jxx;
+              m5 += jxx * dx;
+            }
             if (aperture_row) {
               // (Lanes outside the aperture's square are outside its circle.)
               const F8 r2 = dx * dx + dy2;
@@ -1026,11 +1041,23 @@ bool CentroidDetector::Measure(const ImageView& frame, const Blob& blob,
               F8 w = j;
               if constexpr (decltype(squared_weights)::value) w = Select(j > 0.0f, j * j);
               const F8 aw = a * w;
-              first_s0 += aw;
+              aw_row += aw;
               first_sx += aw * dx;
-              first_sy += aw * fdy;
             }
           }
+          if (box_row) {
+            sj += j_row;
+            m0 += jx_row;
+            m1 += j_row * fdy;
+            m2 += jxx_row;
+            m3 += jx_row * fdy;
+            m4 += j_row * dy2;
+            m6 += jxx_row * fdy;
+            m7 += jx_row * dy2;
+            m8 += j_row * dy2 * fdy;
+          }
+          first_s0 += aw_row;
+          first_sy += aw_row * fdy;
         }
       };
       if (squared) {
@@ -1100,11 +1127,9 @@ bool CentroidDetector::Measure(const ImageView& frame, const Blob& blob,
         F8 dx = kLane + static_cast<float>(ua - c.x());
         F8 plane = py + fp1 * (kLane + static_cast<float>(ua - c0.x()));
         const F8 plane_step = fp1 * 8.0f;
-        // Groups of 8 outside the aperture's chord: skipped (zeros only).
-        const double half = std::sqrt(outer2 - dy * dy) + 1e-3;
+        // (Every group of the row: as in the ring, no test to skip those
+        // outside the aperture's chord.)
         for (int u = ua; u <= ub; u += 8, dx += 8.0f, plane += plane_step) {
-          const double first = u - c.x();
-          if (first + 7 < -half || first > half) continue;
           const F8 j = Load8(row, u, width, ref) - plane;
           const F8 r2 = dx * dx + dy2;
           const I8 in = r2 < fouter2;  // (lanes past ub are outside the circle)
