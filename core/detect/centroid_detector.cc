@@ -86,6 +86,44 @@ inline bool AnyAbove256(const Pixel* p, const Pixel* t) {
 #endif
 }
 
+#if defined(__AVX2__)
+// Bytes of 32 pixels as 0xFF where bit i of `bits` is set.
+inline __m256i ExpandBits32(uint32_t bits) {
+  const __m256i index = _mm256_setr_epi8(0, 0, 0, 0, 0, 0, 0, 0, 1, 1, 1, 1, 1, 1, 1, 1, 2, 2, 2, 2,
+                                         2, 2, 2, 2, 3, 3, 3, 3, 3, 3, 3, 3);
+  const __m256i bit = _mm256_set1_epi64x(static_cast<int64_t>(0x8040201008040201ull));
+  const __m256i spread = _mm256_shuffle_epi8(_mm256_set1_epi32(static_cast<int32_t>(bits)), index);
+  return _mm256_cmpeq_epi8(_mm256_and_si256(spread, bit), bit);
+}
+
+// Largest of the 64 Mono8 pixels p[i] whose bit i of `segment` is set (0
+// if none): one run's part of a scan block, without a loop over its pixels
+// (whose varying lengths cost mispredicted branches).
+inline int SegmentPeak8(const uint8_t* p, uint64_t segment) {
+  const __m256i a = _mm256_and_si256(_mm256_loadu_si256(reinterpret_cast<const __m256i*>(p)),
+                                     ExpandBits32(static_cast<uint32_t>(segment)));
+  const __m256i b = _mm256_and_si256(_mm256_loadu_si256(reinterpret_cast<const __m256i*>(p + 32)),
+                                     ExpandBits32(static_cast<uint32_t>(segment >> 32)));
+  const __m256i m = _mm256_max_epu8(a, b);
+  __m128i x = _mm_max_epu8(_mm256_castsi256_si128(m), _mm256_extracti128_si256(m, 1));
+  x = _mm_max_epu8(x, _mm_srli_si128(x, 8));
+  x = _mm_max_epu8(x, _mm_srli_si128(x, 4));
+  x = _mm_max_epu8(x, _mm_srli_si128(x, 2));
+  x = _mm_max_epu8(x, _mm_srli_si128(x, 1));
+  return _mm_cvtsi128_si32(x) & 0xFF;
+}
+
+// Bit i: p[i] >= max_value, for 64 Mono8 pixels.
+inline uint64_t AtLeastMask8(const uint8_t* p, uint8_t max_value) {
+  const __m256i t = _mm256_set1_epi8(static_cast<char>(max_value));
+  auto half = [&](const uint8_t* q) {
+    const __m256i x = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(q));
+    return static_cast<uint32_t>(_mm256_movemask_epi8(_mm256_cmpeq_epi8(_mm256_max_epu8(x, t), x)));
+  };
+  return static_cast<uint64_t>(half(p)) | (static_cast<uint64_t>(half(p + 32)) << 32);
+}
+#endif
+
 // sum_{x=0}^{n} x^k for k = 1, 2 (polynomial identities, valid for any
 // integer n; exact).
 inline int64_t Sum1(int64_t n) { return n * (n + 1) / 2; }
@@ -523,16 +561,44 @@ bool CentroidDetector::ScanRuns(const ImageView& frame, int u0, int v0, int u1, 
         continue;
       }
       // Runs from the block's bit mask: only the pixels of runs are read
-      // one by one.
+      // one by one (Mono8 and a whole block: by masks of the block).
+#if defined(__AVX2__)
+      constexpr bool kVectorPeak = sizeof(Pixel) == 1;
+#else
+      constexpr bool kVectorPeak = false;
+#endif
+      const bool vector_peak = kVectorPeak && b + kBlock <= width_;
+      uint64_t saturated_mask = 0;
+#if defined(__AVX2__)
+      if constexpr (kVectorPeak) {
+        if (vector_peak) {
+          saturated_mask = AtLeastMask8(reinterpret_cast<const uint8_t*>(row + b),
+                                        static_cast<uint8_t>(max_value));
+        }
+      }
+#endif
       int i = 0;
       while (i < n && ok) {
         if (open) {
           const uint64_t below = ~mask >> i;
           const int length = below == 0 ? kBlock - i : __builtin_ctzll(below);
-          for (int u = b + i; u < b + i + length; ++u) {
-            const int x = row[u];
-            peak = std::max(peak, x);
-            saturated += x >= max_value;
+#if defined(__AVX2__)
+          if constexpr (kVectorPeak) {
+            if (vector_peak) {
+              const uint64_t segment =
+                  (length == kBlock ? ~uint64_t{0} : (uint64_t{1} << length) - 1) << i;
+              peak =
+                  std::max(peak, SegmentPeak8(reinterpret_cast<const uint8_t*>(row + b), segment));
+              saturated += __builtin_popcountll(saturated_mask & segment);
+            }
+          }
+#endif
+          if (!vector_peak) {
+            for (int u = b + i; u < b + i + length; ++u) {
+              const int x = row[u];
+              peak = std::max(peak, x);
+              saturated += x >= max_value;
+            }
           }
           i += length;
           if (i < n) close(b + i - 1);
@@ -796,46 +862,52 @@ bool CentroidDetector::Measure(const ImageView& frame, const Blob& blob,
           pass == 0 ? std::numeric_limits<float>::infinity() : static_cast<float>(4 * noise);
       const F8 fq0 = Splat(static_cast<float>(q0)), fp1 = Splat(static_cast<float>(p1));
       F8 n{}, sx{}, sy{}, sxx{}, sxy{}, syy{}, r0{}, rx{}, ry{}, rr{};
-      for (int v = bv0; v <= bv1; ++v) {
-        const double dy = v - c0.y();
-        if (dy * dy > out2) continue;
-        const Pixel* row = row_at(v);
-        // The ring's pixels of this row, ring_in^2 < r^2 <= ring_out^2: a
-        // mask over the ring's bounding square (as cheap as the exact chords
-        // at 8 pixels a step, and no square roots).
-        const F8 fdy = Splat(static_cast<float>(dy));
-        const F8 dy2 = fdy * fdy;
-        const F8 py = fq0 + static_cast<float>(p2 * dy);
-        F8 dx = kLane + static_cast<float>(bu0 - c0.x());
-        // Groups of 8 with no pixel in the ring (outside its outer chord, or
-        // within the inner one, with a margin far above the rounding of r^2)
-        // would only add zeros: skipped.
-        const double outer_half = std::sqrt(out2 - dy * dy) + 1e-3;
-        const double inner_half = dy * dy < in2 ? std::sqrt(in2 - dy * dy) - 1e-3 : 0.0;
-        for (int u = bu0; u <= bu1; u += 8, dx += 8.0f) {
-          const double first = u - c0.x(), last = first + 7;
-          if (last < -outer_half || first > outer_half ||
-              (first > -inner_half && last < inner_half)) {
-            continue;
+      // The sums of terms in dy are folded in once a row (dy is constant
+      // along it): six accumulators in the loop, not ten (with ten the
+      // compiler keeps some in memory, a store and a load in their chains).
+      auto ring_pass = [&](auto robust_pass) {
+        for (int v = bv0; v <= bv1; ++v) {
+          const double dy = v - c0.y();
+          if (dy * dy > out2) continue;
+          const Pixel* row = row_at(v);
+          // The ring's pixels of this row, ring_in^2 < r^2 <= ring_out^2: a
+          // mask over the ring's bounding square (exact chords do not pay:
+          // their scalar work per row costs more than the lanes they save).
+          const F8 fdy = Splat(static_cast<float>(dy));
+          const F8 dy2 = fdy * fdy;
+          const F8 py = fq0 + static_cast<float>(p2 * dy);
+          F8 dx = kLane + static_cast<float>(bu0 - c0.x());
+          F8 n_row{}, sx_row{}, r0_row{};
+          // Every group of the row, also those with no pixel in the ring
+          // (zeros only): a test to skip them costs more in mispredicted
+          // branches than their arithmetic.
+          for (int u = bu0; u <= bu1; u += 8, dx += 8.0f) {
+            const F8 r2 = dx * dx + dy2;
+            const F8 x = Load8(row, u, width, ref);
+            // (Lanes past bu1 are farther than ring_out: no count test.)
+            I8 keep = (r2 > fin2) & (r2 <= fout2);
+            if constexpr (decltype(robust_pass)::value) keep &= x - (py + fp1 * dx) <= cut;
+            const F8 xk = Select(keep, x), dxk = Select(keep, dx);
+            n_row += Select(keep, Splat(1.0f));
+            sx_row += dxk;
+            sxx += dxk * dx;
+            r0_row += xk;
+            rx += xk * dx;
+            rr += xk * x;
           }
-          const F8 r2 = dx * dx + dy2;
-          const F8 x = Load8(row, u, width, ref);
-          // (Lanes past bu1 are farther than ring_out: no count test.)
-          I8 keep = (r2 > fin2) & (r2 <= fout2);
-          if (pass != 0) keep &= x - (py + fp1 * dx) <= cut;  // (the first pass keeps all)
-          const F8 one = Select(keep, Splat(1.0f)), xk = Select(keep, x);
-          const F8 dxk = Select(keep, dx), dyk = Select(keep, fdy);
-          n += one;
-          sx += dxk;
-          sy += dyk;
-          sxx += dxk * dx;
-          sxy += dxk * fdy;
-          syy += dyk * fdy;
-          r0 += xk;
-          rx += xk * dx;
-          ry += xk * fdy;
-          rr += xk * x;
+          n += n_row;
+          sx += sx_row;
+          r0 += r0_row;
+          sy += n_row * fdy;
+          syy += n_row * dy2;
+          sxy += sx_row * fdy;
+          ry += r0_row * fdy;
         }
+      };
+      if (pass == 0) {
+        ring_pass(std::false_type{});  // (the first pass keeps all)
+      } else {
+        ring_pass(std::true_type{});
       }
       const double tn = Total(n);
       if (tn < 8) {
@@ -949,10 +1021,19 @@ bool CentroidDetector::Measure(const ImageView& frame, const Blob& blob,
           const F8 py = fq0 + static_cast<float>(p2 * dy);
           const Pixel* row = row_at(v);
           F8 dx = kLane + static_cast<float>(ru0 - c0.x()), pos = kLane;
+          // Sums of J dx^k along the row; the terms in dy are folded in at
+          // its end (as in the ring: six accumulators in the loop, not 13).
+          F8 j_row{}, jx_row{}, jxx_row{}, aw_row{};
           for (int u = ru0; u <= ru1; u += 8, dx += 8.0f, pos += 8.0f) {
             const F8 j = Load8(row, u, width, ref) - (py + fp1 * dx);
-            if (box_row)
-              moments(dx, fdy, j, (pos >= box_first) & (pos <= box_last) & (j > step_dn));
+            if (box_row) {
+              const F8 jm = Select((pos >= box_first) & (pos <= box_last) & (j > step_dn), j);
+              const F8 jx = jm * dx, jxx = jx * dx;
+              j_row += jm;
+              jx_row += jx;
+              jxx_row += jxx;
+              m5 += jxx * dx;
+            }
             if (aperture_row) {
               // (Lanes outside the aperture's square are outside its circle.)
               const F8 r2 = dx * dx + dy2;
@@ -960,11 +1041,23 @@ bool CentroidDetector::Measure(const ImageView& frame, const Blob& blob,
               F8 w = j;
               if constexpr (decltype(squared_weights)::value) w = Select(j > 0.0f, j * j);
               const F8 aw = a * w;
-              first_s0 += aw;
+              aw_row += aw;
               first_sx += aw * dx;
-              first_sy += aw * fdy;
             }
           }
+          if (box_row) {
+            sj += j_row;
+            m0 += jx_row;
+            m1 += j_row * fdy;
+            m2 += jxx_row;
+            m3 += jx_row * fdy;
+            m4 += j_row * dy2;
+            m6 += jxx_row * fdy;
+            m7 += jx_row * dy2;
+            m8 += j_row * dy2 * fdy;
+          }
+          first_s0 += aw_row;
+          first_sy += aw_row * fdy;
         }
       };
       if (squared) {
@@ -1034,11 +1127,9 @@ bool CentroidDetector::Measure(const ImageView& frame, const Blob& blob,
         F8 dx = kLane + static_cast<float>(ua - c.x());
         F8 plane = py + fp1 * (kLane + static_cast<float>(ua - c0.x()));
         const F8 plane_step = fp1 * 8.0f;
-        // Groups of 8 outside the aperture's chord: skipped (zeros only).
-        const double half = std::sqrt(outer2 - dy * dy) + 1e-3;
+        // (Every group of the row: as in the ring, no test to skip those
+        // outside the aperture's chord.)
         for (int u = ua; u <= ub; u += 8, dx += 8.0f, plane += plane_step) {
-          const double first = u - c.x();
-          if (first + 7 < -half || first > half) continue;
           const F8 j = Load8(row, u, width, ref) - plane;
           const F8 r2 = dx * dx + dy2;
           const I8 in = r2 < fouter2;  // (lanes past ub are outside the circle)
