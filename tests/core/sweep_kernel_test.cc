@@ -1200,26 +1200,37 @@ SolutionDiff Floors() {
 }
 
 // What 1 ulp of noise on the image coordinates does to the reference, for
-// each of `iterations` (the options' max_iterations), as tolerances.
+// each of `iterations` (the options' max_iterations), as tolerances. Three
+// kinds of noise (all coordinates up, all down, alternating): one sample of
+// a chaotic quantity can be far below its typical size (a converged
+// self-calibration: 1 sample 45x below the kernel's rounding difference on
+// one machine, the three together within the safety factor).
 SolutionDiff Tolerances(const Network& start, AdjustmentOptions options,
                         std::span<const int> iterations) {
   SolutionDiff t;
   for (int k : iterations) {
     options.max_iterations = k;
-    Network a = start, b = start;
-    for (Observation& o : b.observations) o.uv *= 1.0 + 2e-16;
-    ReferenceAdjuster ra(options), rb(options);
+    Network a = start;
+    ReferenceAdjuster ra(options);
     EXPECT_TRUE(ra.Prepare(a).ok());
-    EXPECT_TRUE(rb.Prepare(b).ok());
     const Solution sa = ra.Solve(&a);
-    const Solution sb = rb.Solve(&b);
-    const SolutionDiff d = Measure(a, sa, b, sb);
-    t.state = std::max(t.state, d.state);
-    t.phi = std::max(t.phi, d.phi);
-    t.max_correction = std::max(t.max_correction, d.max_correction);
-    t.residual = std::max(t.residual, d.residual);
-    t.covariance = std::max(t.covariance, d.covariance);
-    t.angle_sigma = std::max(t.angle_sigma, d.angle_sigma);
+    for (int kind = 0; kind < 3; ++kind) {
+      Network b = start;
+      for (size_t o = 0; o < b.observations.size(); ++o) {
+        const double up = kind == 0 || (kind == 2 && o % 2 == 0) ? 1 : -1;
+        b.observations[o].uv *= 1.0 + up * 2e-16;
+      }
+      ReferenceAdjuster rb(options);
+      EXPECT_TRUE(rb.Prepare(b).ok());
+      const Solution sb = rb.Solve(&b);
+      const SolutionDiff d = Measure(a, sa, b, sb);
+      t.state = std::max(t.state, d.state);
+      t.phi = std::max(t.phi, d.phi);
+      t.max_correction = std::max(t.max_correction, d.max_correction);
+      t.residual = std::max(t.residual, d.residual);
+      t.covariance = std::max(t.covariance, d.covariance);
+      t.angle_sigma = std::max(t.angle_sigma, d.angle_sigma);
+    }
   }
   const SolutionDiff f = Floors();
   t.state = std::max(f.state, kSafety * t.state);
