@@ -43,6 +43,16 @@ struct AdjustmentOptions {
   // The similarity correction holds weighted control points where they are
   // and moves the rest of the network (true), or moves them too (false).
   bool similarity_holds_control = true;
+  // Accelerated method, start far from the solution (phi above 100 per
+  // scalar observation, i.e. residuals ~10 sigma and more) in a network
+  // without interior unknowns: the first sweep is a resection from the
+  // starting points (then the similarity correction) when the Gauss-Newton
+  // models of the two blocks at the start predict that it lowers phi more
+  // than the intersection from the starting cameras would; it counts as one
+  // iteration. Camera poses that are wrong by degrees otherwise bend the
+  // first intersection: a point seen by 2-3 of them follows their errors
+  // and holds them there (separate_adjustment.h). Same fixed point.
+  bool resection_first_from_far_start = true;
   // Accelerated method, intrinsics groups: adjust the group's shared
   // interior parameters together with its cameras' poses (points held;
   // the poses are eliminated onto the shared block), instead of as a third

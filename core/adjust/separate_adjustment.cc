@@ -718,7 +718,36 @@ void SeparateAdjuster::RunIterations(const Network& network) {
   double last_iteration_us = 0;
   summary.termination = Termination::kIterationBudget;
   summary.converged = false;
-  for (int it = 1; it <= options_.max_iterations; ++it) {
+  int first_iteration = 1;
+  // Far from the solution: a resection from the starting points first, when
+  // the models say it pays (separate_adjustment.h, c.). A resection that
+  // raises phi is undone (the iteration still counts: it was spent).
+  if (accelerated && options_.resection_first_from_far_start && options_.max_iterations > 0 &&
+      !(options_.time_budget_us > 0 && Micros(start, Clock::now()) > options_.time_budget_us) &&
+      ResectionFirstPays(phi)) {
+    const auto t0 = Clock::now();
+    ResetAnderson();  // reference rotations for the state packed here
+    PackState(&x_);
+    SweepFigures figures;
+    ResectCameras(network, &figures);  // from the systems at the starting points
+    if (options_.similarity_correction) SimilarityCorrection(network, &figures);
+    const bool last = options_.max_iterations == 1;
+    double phi_new = Pass(last).phi;
+    if (!(phi_new < phi)) {
+      UnpackState(x_);
+      phi_new = Pass(last).phi;
+      figures.max_correction = 0;
+    }
+    ++summary.iterations;
+    if (summary.history.size() < summary.history.capacity()) {
+      summary.history.push_back({summary.iterations, figures.max_correction, phi_new});
+    }
+    phi = phi_new;
+    if (anderson) ResetAnderson();
+    last_iteration_us = Micros(t0, Clock::now());
+    first_iteration = 2;
+  }
+  for (int it = first_iteration; it <= options_.max_iterations; ++it) {
     const auto t0 = Clock::now();
     if (options_.time_budget_us > 0 &&
         Micros(start, t0) + last_iteration_us > options_.time_budget_us) {
@@ -791,6 +820,30 @@ void SeparateAdjuster::RunIterations(const Network& network) {
   }
   summary.phi = phi;
   summary.time_us += Micros(start, Clock::now());
+}
+
+bool SeparateAdjuster::ResectionFirstPays(double phi) {
+  // Far: residuals ~10 sigma RMS and more. The cold starts measured give
+  // 1e6-7e6 per scalar observation, the warm ones 4-9: the gate only keeps
+  // the decision (and its cost) out of solves near the solution.
+  constexpr double kFarPhiPerObservation = 100;
+  if (any_own_intrinsics_ || !groups_.empty()) return false;
+  if (!(phi > kFarPhiPerObservation * scalar_observations_) || !std::isfinite(phi)) return false;
+  // Gauss-Newton decrease of each block alone from the start: the pass's
+  // staged intersection, and the pose blocks at the starting points.
+  const double intersection = packed_.StagedIntersectionDecrease();
+  packed_.AccumulateCameraSystems(params_);
+  double resection = 0;
+  for (int j = 0; j < n_cameras_; ++j) {
+    if (!camera_blocks_[j].accumulated()) continue;
+    Matrix6 v;
+    Vector6 g, delta;
+    packed_.CameraSystem(j, &v, &g);
+    if (SolvePoseBlock(v, g, options_.min_reciprocal_condition, &delta)) resection -= delta.dot(g);
+  }
+  if (resection > intersection) return true;
+  packed_.AccumulateCameraSystems(params_, /*staged=*/true);  // as the pass left them
+  return false;
 }
 
 double SeparateAdjuster::FinalPhi(const Network& network) {
@@ -946,6 +999,7 @@ const Solution& SeparateAdjuster::Solve(Network* network, std::span<const uint8_
     }
   }
   for (int round = 0;; ++round) {
+    scalar_observations_ = 2 * used + weighted_control_;
     RunIterations(*network);
     // Residuals and sigma0 at the solution.
     const double phi = FinalPhi(*network);

@@ -55,8 +55,25 @@
 //      residual, in the metric of the diagonal of the normal matrix. When
 //      phi rises the extrapolation is discarded for the plain mapped state
 //      and the history is cleared.
-// Both leave the fixed point unchanged: at the minimum the similarity
-// correction is zero and Anderson's residual f = G(x) - x is zero.
+//   c. from a start far from the solution (phi > 100 per scalar
+//      observation), without interior unknowns: the first sweep is a
+//      resection from the starting points when the Gauss-Newton models at
+//      the start predict a larger decrease of phi for it (sum_j g_j^T
+//      V_j^-1 g_j over the pose blocks, at the starting points) than for the
+//      intersection from the starting cameras (sum_i b_i^T U_i^-1 b_i, from
+//      the first pass). Cameras wrong by degrees bend the first
+//      intersection: with partial visibility a point seen by 2-3 of them
+//      follows their errors, the resection then holds them there, and the
+//      alternation needs several sweeps to undo it (8 cameras x 1000
+//      points, visibility 0.5, cold: 13-15 sweeps to 1e-6 of the optimum,
+//      11-12 with the resection first). Near the solution (the real-time
+//      warm start) the intersection goes first as before: there both
+//      orders are in the linear regime and starting with the resection
+//      measured up to 2 sweeps worse. When the points are the worse start
+//      (cameras known, points rough) the models choose the intersection.
+// All leave the fixed point unchanged: at the minimum the similarity
+// correction is zero and Anderson's residual f = G(x) - x is zero; the
+// first block's order only changes the start of the iteration.
 //
 // Precision: the point covariance is sigma0^2 U_i^-1 and the camera's is
 // sigma0^2 V_j^-1: each block's own normal matrix, i.e. the precision with
@@ -200,6 +217,12 @@ class SeparateAdjuster {
   // datum is free (nothing to correct).
   bool SimilarityCorrection(const Network& network, SweepFigures* figures);
   void RunIterations(const Network& network);
+  // Accelerated method, at the start of a solve (after its first pass):
+  // whether to begin with a resection from the starting points
+  // (AdjustmentOptions::resection_first_from_far_start). When true, the
+  // accumulators hold the cameras' systems at the starting points; when
+  // false, those at the staged points, as the pass left them.
+  bool ResectionFirstPays(double phi);
   // phi and the residuals at the final state (as ComputePhi).
   double FinalPhi(const Network& network);
   void ComputeCovariances(const Network& network);
@@ -222,6 +245,7 @@ class SeparateAdjuster {
   bool free_network_ = false;
   int parameter_count_ = 0;
   int weighted_control_ = 0;           // weighted control coordinates
+  int scalar_observations_ = 0;        // of the solve: 2 per used observation + weighted control
   std::vector<int> control_points_;    // indices of the control points
   std::vector<int> camera_obs_begin_;  // CSR: observations of camera j
   std::vector<int> camera_obs_;

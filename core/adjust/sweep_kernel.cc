@@ -923,6 +923,26 @@ Eigen::Matrix3d PackedNetwork::PointNormal(int point) const {
   return u;
 }
 
+double PackedNetwork::StagedIntersectionDecrease() const {
+  const double* current = xyz_[current_].data();
+  const double* staged = xyz_[current_ ^ 1].data();
+  double sum = 0;
+  for (int g = 0; g < n_groups_; ++g) {
+    const LaneBits update = groups_[g].update;
+    if (update == 0) continue;
+    const double* n = normal_.data() + g * 6 * W;
+    for (int l = 0; l < W; ++l) {
+      if (!((update >> l) & 1u)) continue;
+      const double* a = current + g * 3 * W + l;
+      const double* b = staged + g * 3 * W + l;
+      const double d0 = b[0] - a[0], d1 = b[W] - a[W], d2 = b[2 * W] - a[2 * W];
+      sum += n[l] * d0 * d0 + n[3 * W + l] * d1 * d1 + n[5 * W + l] * d2 * d2 +
+             2.0 * (n[W + l] * d0 * d1 + n[2 * W + l] * d0 * d2 + n[4 * W + l] * d1 * d2);
+    }
+  }
+  return sum;
+}
+
 void PackedNetwork::CameraSystem(int camera, Eigen::Matrix<double, 6, 6>* n,
                                  Eigen::Matrix<double, 6, 1>* g) const {
   const double* acc = accumulators_.data() + static_cast<size_t>(camera) * kCameraAccumulators * W;
@@ -1422,7 +1442,8 @@ PassResult PackedNetwork::Pass(std::span<const CameraParams> cameras, const Pass
   return result;
 }
 
-void PackedNetwork::AccumulateCameraSystems(std::span<const CameraParams> cameras) {
+void PackedNetwork::AccumulateCameraSystems(std::span<const CameraParams> cameras, bool staged) {
+  const int buffer = staged ? current_ ^ 1 : current_;
   for (int j = 0; j < n_cameras_; ++j) {
     if (!cameras[j].accumulate) continue;
     std::fill_n(accumulators_.data() + static_cast<size_t>(j) * kCameraAccumulators * W,
@@ -1430,8 +1451,8 @@ void PackedNetwork::AccumulateCameraSystems(std::span<const CameraParams> camera
   }
   for (int g = 0; g < n_groups_; ++g) {
     const Group& group = groups_[g];
-    const double* xyz = xyz_[current_].data() + g * 3 * W;
-    ResectGroup(group, cameras, xyz, xyz + W, xyz + 2 * W, flags_[current_][g]);
+    const double* xyz = xyz_[buffer].data() + g * 3 * W;
+    ResectGroup(group, cameras, xyz, xyz + W, xyz + 2 * W, flags_[buffer][g]);
   }
 }
 

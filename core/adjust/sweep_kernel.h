@@ -222,9 +222,15 @@ class PackedNetwork {
   PassResult Pass(std::span<const CameraParams> cameras, const PassOptions& options);
   // Makes the next buffer current.
   void Commit() { current_ ^= 1; }
+  // The decrease of phi that the Gauss-Newton model of the last pass
+  // predicts for its staged intersection: sum over the points of
+  // dx^T U dx (dx = staged - current, U the pass's 3x3 normal matrix).
+  double StagedIntersectionDecrease() const;
   // Accumulates the resection systems of the cameras with `accumulate` at
-  // the current points (for the covariances), like the pass does at the new.
-  void AccumulateCameraSystems(std::span<const CameraParams> cameras);
+  // the current points (for the covariances, and the accelerated method's
+  // resection first), like the pass does at the new; `staged`: at the
+  // points the last pass staged (what the pass itself left there).
+  void AccumulateCameraSystems(std::span<const CameraParams> cameras, bool staged = false);
   // Camera j's accumulated system: n (6x6, full) and g.
   void CameraSystem(int camera, Eigen::Matrix<double, 6, 6>* n,
                     Eigen::Matrix<double, 6, 1>* g) const;

@@ -185,5 +185,84 @@ TEST_P(MethodsAgree, SamePhiResidualsAndShape) {
 INSTANTIATE_TEST_SUITE_P(Networks, MethodsAgree, ::testing::ValuesIn(Cases()),
                          [](const auto& info) { return info.param.name; });
 
+// AdjustmentOptions::resection_first_from_far_start: the accelerated method
+// starts with a resection only far from the solution and only when the
+// block models say the cameras are the worse start; either way it ends at
+// the bundle's phi. Which block went first shows in the history: with the
+// intersection first it is that of the option off, bit for bit.
+struct FirstBlock {
+  bool resected_first = false;
+  int sweeps_to_1e6 = -1;  // first k within 1e-6 of the bundle's phi
+  int sweeps_to_1e6_off = -1;
+};
+
+FirstBlock CompareFirstBlock(const SimOptions& sim_options) {
+  auto sim = SimulateNetwork(sim_options);
+  EXPECT_TRUE(sim.ok());
+  const Solved bundle = SolveWith(sim->network, Method::kBundle);
+  const double phi_opt = bundle.solution.summary.phi;
+  FirstBlock result;
+  std::vector<IterationRecord> histories[2];
+  for (int on = 0; on < 2; ++on) {
+    Network network = sim->network;
+    AdjustmentOptions options;
+    options.method = Method::kAccelerated;
+    options.max_iterations = 200;
+    options.phi_tolerance = 0;
+    options.resection_first_from_far_start = on == 1;
+    auto solution = Adjust(&network, options);
+    EXPECT_TRUE(solution.ok());
+    if (!solution.ok()) return result;
+    EXPECT_LE(std::abs(solution->summary.phi - phi_opt) / phi_opt, 1e-9) << "option " << on;
+    histories[on] = solution->summary.history;
+    int first = -1;
+    for (size_t k = 0; k < histories[on].size() && first < 0; ++k) {
+      if ((histories[on][k].phi - phi_opt) / phi_opt <= 1e-6) first = static_cast<int>(k) + 1;
+    }
+    (on == 1 ? result.sweeps_to_1e6 : result.sweeps_to_1e6_off) = first;
+  }
+  result.resected_first = histories[0].empty() || histories[1].empty() ||
+                          histories[0].front().phi != histories[1].front().phi;
+  std::printf("first block %s, sweeps to 1e-6: %d (intersection first: %d)\n",
+              result.resected_first ? "resection" : "intersection", result.sweeps_to_1e6,
+              result.sweeps_to_1e6_off);
+  return result;
+}
+
+// convergence_benchmark's fixed-control/8x1000/vis0.5 network (issue 2:
+// 14 sweeps cold before the option, 12 with it). Not every network gains:
+// 8 x 400 points, seed 21, takes 12 either way.
+SimOptions PartialRing(const char* start) {
+  SimOptions o;
+  o.cameras = 8;
+  o.points = 1000;
+  o.layout = SimLayout::kRing;
+  o.datum = SimDatum::kFixedControl;
+  o.visibility = 0.5;
+  ApplyStartPreset(start, &o);
+  return o;
+}
+
+TEST(SeparateAdjusterFirstBlock, TakenWhenTheCamerasAreTheWorseStart) {
+  const FirstBlock r = CompareFirstBlock(PartialRing("cold"));  // cameras 2 deg off
+  EXPECT_TRUE(r.resected_first);
+  EXPECT_GT(r.sweeps_to_1e6, 0);
+  EXPECT_LT(r.sweeps_to_1e6, r.sweeps_to_1e6_off);
+}
+
+TEST(SeparateAdjusterFirstBlock, NotTakenWhenThePointsAreTheWorseStart) {
+  SimOptions o = PartialRing("cold");
+  o.start_position_error = 0;  // cameras at their true poses, points 50 mm off
+  o.start_angle_error_deg = 0;
+  o.start_point_error = 50;
+  const FirstBlock r = CompareFirstBlock(o);
+  EXPECT_FALSE(r.resected_first);
+}
+
+TEST(SeparateAdjusterFirstBlock, NotTakenNearTheSolution) {
+  const FirstBlock r = CompareFirstBlock(PartialRing("warm"));
+  EXPECT_FALSE(r.resected_first);
+}
+
 }  // namespace
 }  // namespace sepadj

@@ -1291,11 +1291,13 @@ Pair SolveBoth(const Network& start, const AdjustmentOptions& options) {
   ReferenceAdjuster ref(options);
   EXPECT_TRUE(ref.Prepare(start).ok());
   p.ref = ref.Solve(&p.ref_net);
-  // The reference has the three-block group step; the joint one
-  // (joint_group_step) is checked against the bundle adjustment in
-  // adjustment_methods_test.cc.
+  // The reference has the three-block group step and always intersects
+  // first; the joint step (joint_group_step) and the resection first from a
+  // far start (resection_first_from_far_start) are checked against the
+  // bundle adjustment in adjustment_methods_test.cc.
   AdjustmentOptions fast_options = options;
   fast_options.joint_group_step = false;
+  fast_options.resection_first_from_far_start = false;
   SeparateAdjuster fast(fast_options);
   EXPECT_TRUE(fast.Prepare(start).ok());
   p.fast = fast.Solve(&p.fast_net);
