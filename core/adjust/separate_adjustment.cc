@@ -824,7 +824,7 @@ void SeparateAdjuster::RunIterations(const Network& network) {
 
 bool SeparateAdjuster::ResectionFirstPays(double phi) {
   // Far: residuals ~10 sigma RMS and more. The cold starts measured give
-  // 1e6-7e6 per scalar observation, the warm ones 4-9: the gate only keeps
+  // 1e6-7e6 per scalar observation, the warm ones 2-9: the gate only keeps
   // the decision (and its cost) out of solves near the solution.
   constexpr double kFarPhiPerObservation = 100;
   if (any_own_intrinsics_ || !groups_.empty()) return false;

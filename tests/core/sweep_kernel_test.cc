@@ -1694,5 +1694,43 @@ TEST(SweepKernel, SolveDoesNotAllocate) {
   }
 }
 
+// The accelerated method's choice of the first block from a far start
+// (AdjustmentOptions::resection_first_from_far_start) is real-time safe
+// too, whichever block it chooses: cameras 2 deg off (the resection goes
+// first: the first phi differs from the intersection-first solve's) and
+// cameras exact with points 50 mm off (the intersection goes first).
+TEST(SweepKernel, FirstBlockChoiceDoesNotAllocate) {
+  SimOptions cameras_off = Base(8, 160, "cold");
+  cameras_off.datum = SimDatum::kFixedControl;
+  cameras_off.visibility = 0.5;
+  SimOptions points_off = cameras_off;
+  points_off.start_position_error = 0;
+  points_off.start_angle_error_deg = 0;
+  points_off.start_point_error = 50;
+  for (int start = 0; start < 2; ++start) {
+    const SimulatedNetwork sim =
+        Simulate({"first-block", start == 0 ? cameras_off : points_off, {}});
+    double first_phi[2] = {0, 0};
+    for (int on = 0; on < 2; ++on) {
+      AdjustmentOptions options;
+      options.method = Method::kAccelerated;
+      options.max_iterations = 20;
+      options.resection_first_from_far_start = on == 1;
+      SeparateAdjuster adjuster(options);
+      ASSERT_TRUE(adjuster.Prepare(sim.network).ok());
+      Network net = sim.network;
+      adjuster.Solve(&net);  // warm-up
+      net = sim.network;
+      test_support::AllocationScope allocations;
+      const Solution& s = adjuster.Solve(&net);
+      EXPECT_EQ(allocations.count(), 0) << "option " << on;
+      ASSERT_FALSE(s.summary.history.empty());
+      first_phi[on] = s.summary.history.front().phi;
+    }
+    const bool resected_first = first_phi[0] != first_phi[1];
+    EXPECT_EQ(resected_first, start == 0) << (start == 0 ? "cameras off" : "points off");
+  }
+}
+
 }  // namespace
 }  // namespace sepadj
