@@ -1291,11 +1291,13 @@ Pair SolveBoth(const Network& start, const AdjustmentOptions& options) {
   ReferenceAdjuster ref(options);
   EXPECT_TRUE(ref.Prepare(start).ok());
   p.ref = ref.Solve(&p.ref_net);
-  // The reference has the three-block group step; the joint one
-  // (joint_group_step) is checked against the bundle adjustment in
-  // adjustment_methods_test.cc.
+  // The reference has the three-block group step and always intersects
+  // first; the joint step (joint_group_step) and the resection first from a
+  // far start (resection_first_from_far_start) are checked against the
+  // bundle adjustment in adjustment_methods_test.cc.
   AdjustmentOptions fast_options = options;
   fast_options.joint_group_step = false;
+  fast_options.resection_first_from_far_start = false;
   SeparateAdjuster fast(fast_options);
   EXPECT_TRUE(fast.Prepare(start).ok());
   p.fast = fast.Solve(&p.fast_net);
@@ -1689,6 +1691,44 @@ TEST(SweepKernel, SolveDoesNotAllocate) {
     const Solution& s = adjuster.Solve(&net);
     EXPECT_EQ(allocations.count(), 0) << MethodName(m);
     EXPECT_GT(s.summary.iterations, 1);
+  }
+}
+
+// The accelerated method's choice of the first block from a far start
+// (AdjustmentOptions::resection_first_from_far_start) is real-time safe
+// too, whichever block it chooses: cameras 2 deg off (the resection goes
+// first: the first phi differs from the intersection-first solve's) and
+// cameras exact with points 50 mm off (the intersection goes first).
+TEST(SweepKernel, FirstBlockChoiceDoesNotAllocate) {
+  SimOptions cameras_off = Base(8, 160, "cold");
+  cameras_off.datum = SimDatum::kFixedControl;
+  cameras_off.visibility = 0.5;
+  SimOptions points_off = cameras_off;
+  points_off.start_position_error = 0;
+  points_off.start_angle_error_deg = 0;
+  points_off.start_point_error = 50;
+  for (int start = 0; start < 2; ++start) {
+    const SimulatedNetwork sim =
+        Simulate({"first-block", start == 0 ? cameras_off : points_off, {}});
+    double first_phi[2] = {0, 0};
+    for (int on = 0; on < 2; ++on) {
+      AdjustmentOptions options;
+      options.method = Method::kAccelerated;
+      options.max_iterations = 20;
+      options.resection_first_from_far_start = on == 1;
+      SeparateAdjuster adjuster(options);
+      ASSERT_TRUE(adjuster.Prepare(sim.network).ok());
+      Network net = sim.network;
+      adjuster.Solve(&net);  // warm-up
+      net = sim.network;
+      test_support::AllocationScope allocations;
+      const Solution& s = adjuster.Solve(&net);
+      EXPECT_EQ(allocations.count(), 0) << "option " << on;
+      ASSERT_FALSE(s.summary.history.empty());
+      first_phi[on] = s.summary.history.front().phi;
+    }
+    const bool resected_first = first_phi[0] != first_phi[1];
+    EXPECT_EQ(resected_first, start == 0) << (start == 0 ? "cameras off" : "points off");
   }
 }
 
