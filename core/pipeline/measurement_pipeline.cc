@@ -561,11 +561,7 @@ const output::FrameOutput& MeasurementPipeline::Measure(Clock0 t0, Clock0 t1,
     }
   }
   // A camera contributes when some target was matched in it.
-  int cameras_used = 0;
-  for (int j = 0; j < n_cameras; ++j) {
-    const auto first = active_.begin() + static_cast<ptrdiff_t>(j) * points_;
-    cameras_used += std::find(first, first + points_, 1) != first + points_ ? 1 : 0;
-  }
+  int cameras_used = CamerasUsed();
   const Clock::time_point t2 = Clock::now();
 
   // 3. The adjustment, warm from the previous frame set.
@@ -617,11 +613,7 @@ const output::FrameOutput& MeasurementPipeline::Measure(Clock0 t0, Clock0 t1,
     }
     for (int i = 0; i < points_; ++i) network_.points[i].xyz = previous_xyz_[i];
     for (int j = 0; j < n_cameras; ++j) network_.cameras[j].cam_from_world = previous_pose_[j];
-    cameras_used = 0;
-    for (int j = 0; j < n_cameras; ++j) {
-      const auto first = active_.begin() + static_cast<ptrdiff_t>(j) * points_;
-      cameras_used += std::find(first, first + points_, 1) != first + points_ ? 1 : 0;
-    }
+    cameras_used = CamerasUsed();
     adjuster_.SetTimeBudget(budget_us > 0 ? std::max(budget_left(), 1.0) : 0);
     solved = &adjuster_.Solve(&network_, active_);
     JudgeResiduals(*solved, false);
@@ -702,6 +694,15 @@ const output::FrameOutput& MeasurementPipeline::Measure(Clock0 t0, Clock0 t1,
   f.solver.latency.adjust = Micros(t2, t3);
   f.solver.latency.total = sync_us + Micros(t0, t4);
   return f;
+}
+
+int MeasurementPipeline::CamerasUsed() const noexcept {
+  int used = 0;
+  for (int j = 0; j < cameras(); ++j) {
+    const auto first = active_.begin() + static_cast<ptrdiff_t>(j) * points_;
+    used += std::find(first, first + points_, 1) != first + points_ ? 1 : 0;
+  }
+  return used;
 }
 
 double MeasurementPipeline::CameraResidualMedian(const Solution& s, int j) noexcept {

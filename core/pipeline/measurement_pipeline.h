@@ -255,6 +255,8 @@ class MeasurementPipeline {
   void WorkerLoop(int worker) noexcept;
   void ResectionLoop() noexcept;
   const output::FrameOutput& Measure(Clock0 t0, Clock0 t1, float sync_us) noexcept;
+  // The cameras with an active observation (something matched in them).
+  int CamerasUsed() const noexcept;
   // Camera j's median of |v / sigma_px| over its used observations in `s`,
   // or -1 with fewer than bump.min_projected; the median of medians[q],
   // q != j, that are >= 0 (-1: none).
