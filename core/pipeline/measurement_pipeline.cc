@@ -151,6 +151,7 @@ Result<std::unique_ptr<MeasurementPipeline>> MeasurementPipeline::Create(
   p->residual_median_.assign(nc, -1.0);
   p->residual_scratch_.resize(std::max<size_t>(p->points_, nc));
   p->loo_median_.assign(nc, -1.0);
+  p->search_level_.assign(nc, -1.0);
   p->active_saved_.resize(p->points_);
   p->next_job_frame_.assign(nc, 0);
   p->job_backoff_.assign(nc, 1);
@@ -573,33 +574,50 @@ const output::FrameOutput& MeasurementPipeline::Measure(Clock0 t0, Clock0 t1,
   int misfits = options_.bump.enabled ? JudgeResiduals(*solved, true) : kResidualsFit;
   // What is left of the frame's solver budget, for the solves below.
   auto budget_left = [&] { return budget_us - Micros(t2, Clock::now()); };
-  if (misfits == kResidualsSuspect) {
+  if (misfits == kResidualsSuspect && !search_active_ && frame_count_ >= next_search_frame_) {
+    search_active_ = true;
+    search_next_ = 0;
+    search_all_ = residual_reference_;
+    std::fill(search_level_.begin(), search_level_.end(), -1.0);
+  }
+  if (search_active_ && misfits != kResidualsSuspect) search_active_ = false;  // fits again
+  if (search_active_) {
+    // A solve without each judged camera in turn, then the frame's own
+    // solve again, within the budget: as many of them in this frame set as
+    // can each have the time the first solve took, the rest in the next
+    // sets (the misfit is still there then).
     misfits = 0;
-    // A solve without each judged camera, then the final one, within the
-    // budget: searched only when each can have at least the time the first
-    // solve took (else in a later frame set).
-    int judged = 0;
-    for (int j = 0; j < n_cameras; ++j) judged += residual_median_[j] >= 0 ? 1 : 0;
-    const double share = budget_us > 0 ? budget_left() / (judged + 1) : 0;
-    const bool time = budget_us == 0 || share >= Micros(t2, Clock::now());
-    if (time && frame_count_ >= next_search_frame_) {
+    const double first_us = Micros(t2, Clock::now());
+    bool solved_other = false;
+    for (; search_next_ < n_cameras; ++search_next_) {
+      const int c = search_next_;
+      if (residual_median_[c] < 0) continue;
+      const double share = budget_us > 0 ? budget_left() / 2 : 0;
+      if (budget_us > 0 && share < first_us) break;
       adjuster_.SetTimeBudget(share);
-      const int misfit = FindMisfit();
-      adjuster_.SetTimeBudget(budget_us > 0 ? std::max(budget_left(), 1.0) : 0);
+      search_level_[c] = LeaveOneOutLevel(c);
+      solved_other = true;
+    }
+    if (search_next_ == n_cameras) {
+      search_active_ = false;
+      const int misfit = DecideMisfit();
       if (misfit >= 0) {
         bumped_[misfit] = 1;
         misfits = 1;
         search_backoff_ = 1;
       } else {
         // Not one camera (the part, the light, every camera): not searched
-        // again for a while, the frame path keeps its time.
+        // again for a while.
         next_search_frame_ = frame_count_ + static_cast<uint64_t>(search_backoff_);
         search_backoff_ = std::min(2 * search_backoff_, 256);
-        for (int i = 0; i < points_; ++i) network_.points[i].xyz = previous_xyz_[i];
-        for (int j = 0; j < n_cameras; ++j) network_.cameras[j].cam_from_world = previous_pose_[j];
-        solved = &adjuster_.Solve(&network_, active_);
-        JudgeResiduals(*solved, false);
       }
+    }
+    if (solved_other && misfits == 0) {  // this frame set's solve, again
+      for (int i = 0; i < points_; ++i) network_.points[i].xyz = previous_xyz_[i];
+      for (int j = 0; j < n_cameras; ++j) network_.cameras[j].cam_from_world = previous_pose_[j];
+      adjuster_.SetTimeBudget(budget_us > 0 ? std::max(budget_left(), 1.0) : 0);
+      solved = &adjuster_.Solve(&network_, active_);
+      JudgeResiduals(*solved, false);
     }
   }
   if (misfits > 0) {
@@ -748,29 +766,33 @@ int MeasurementPipeline::JudgeResiduals(const Solution& s, bool take_out) noexce
   return residual_reference_ > ratio ? kResidualsSuspect : kResidualsFit;
 }
 
-int MeasurementPipeline::FindMisfit() noexcept {
+double MeasurementPipeline::LeaveOneOutLevel(int c) noexcept {
   const int n_cameras = cameras();
-  const double all = residual_reference_;
+  uint8_t* row = active_.data() + static_cast<ptrdiff_t>(c) * points_;
+  std::copy_n(row, points_, active_saved_.data());
+  std::fill_n(row, points_, 0);
+  for (int i = 0; i < points_; ++i) network_.points[i].xyz = previous_xyz_[i];
+  for (int j = 0; j < n_cameras; ++j) network_.cameras[j].cam_from_world = previous_pose_[j];
+  const Solution& t = adjuster_.Solve(&network_, active_);
+  double level = std::numeric_limits<double>::infinity();
+  if (t.summary.termination != Termination::kNumericalFailure) {
+    for (int j = 0; j < n_cameras; ++j) {
+      loo_median_[j] = j != c && residual_median_[j] >= 0 ? CameraResidualMedian(t, j) : -1;
+    }
+    const double others = OthersReference(loo_median_.data(), c);
+    if (others >= 0) level = others;
+  }
+  std::copy_n(active_saved_.data(), points_, row);
+  return level;
+}
+
+int MeasurementPipeline::DecideMisfit() const noexcept {
   int best = -1;
   double best_level = std::numeric_limits<double>::infinity();
   double second_level = best_level;
-  for (int c = 0; c < n_cameras; ++c) {
-    if (residual_median_[c] < 0) continue;
-    uint8_t* row = active_.data() + static_cast<ptrdiff_t>(c) * points_;
-    std::copy_n(row, points_, active_saved_.data());
-    std::fill_n(row, points_, 0);
-    for (int i = 0; i < points_; ++i) network_.points[i].xyz = previous_xyz_[i];
-    for (int j = 0; j < n_cameras; ++j) network_.cameras[j].cam_from_world = previous_pose_[j];
-    const Solution& t = adjuster_.Solve(&network_, active_);
-    double level = std::numeric_limits<double>::infinity();
-    if (t.summary.termination != Termination::kNumericalFailure) {
-      for (int j = 0; j < n_cameras; ++j) {
-        loo_median_[j] = j != c && residual_median_[j] >= 0 ? CameraResidualMedian(t, j) : -1;
-      }
-      const double others = OthersReference(loo_median_.data(), c);
-      if (others >= 0) level = others;
-    }
-    std::copy_n(active_saved_.data(), points_, row);
+  for (int c = 0; c < cameras(); ++c) {
+    const double level = search_level_[c];
+    if (level < 0) continue;
     if (level < best_level) {
       second_level = best_level;
       best_level = level;
@@ -782,7 +804,9 @@ int MeasurementPipeline::FindMisfit() noexcept {
   // One camera whose removal alone brings the others' residuals down by
   // the ratio, against the whole network and against any other removal.
   const double ratio = options_.bump.max_residual_ratio;
-  if (best < 0 || !(best_level * ratio <= all) || !(best_level * ratio <= second_level)) return -1;
+  if (best < 0 || !(best_level * ratio <= search_all_) || !(best_level * ratio <= second_level)) {
+    return -1;
+  }
   return best;
 }
 

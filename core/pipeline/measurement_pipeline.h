@@ -77,11 +77,13 @@
 // without each camera in turn. A camera without which the others' median
 // falls by max_residual_ratio, against the whole network and against
 // leaving out any other camera, is taken out as bumped, and the frame set
-// is solved without it, from the state before the solve, so that its
-// observations never reach a published coordinate. Otherwise nothing is
+// is solved without it, from the state before the solve, so that from
+// that set on its observations reach no published coordinate. Otherwise nothing is
 // taken out and the search waits 1, 2, 4 ... 256 frame sets. The search
-// and the solve after it share what is left of the solver's time budget
-// (searched only when each solve can have the time the first took).
+// keeps to the solver's time budget: a frame set takes as many of its
+// solves as can each have the time of the set's first solve, with the
+// set's own solve again after them, and the rest follow in the next sets
+// (stopped if the residuals fit again meanwhile).
 // Judged with at least bump.min_projected observations per camera and at
 // least three cameras judged.
 //
@@ -268,10 +270,12 @@ class MeasurementPipeline {
   // kResidualsFit.
   static constexpr int kResidualsFit = 0, kResidualsSuspect = -1;
   int JudgeResiduals(const Solution& s, bool take_out) noexcept;
-  // The camera without which the others fit (a solve without each judged
-  // camera in turn; the network's state is left for the caller to
-  // restore), or -1.
-  int FindMisfit() noexcept;
+  // The median of the other cameras' residual medians after a solve
+  // without camera c from the state before the frame's solve (infinite if
+  // that fails); the network's state is left for the caller to restore.
+  double LeaveOneOutLevel(int c) noexcept;
+  // From search_level_: the camera without which the others fit, or -1.
+  int DecideMisfit() const noexcept;
   // The median of |v / sigma_px| of camera j's control matches in this
   // frame set (matched with the candidate pose), or -1 without any.
   double CandidateResidualMedian(int j) noexcept;
@@ -327,6 +331,10 @@ class MeasurementPipeline {
   std::vector<uint8_t> active_saved_;     // one camera's row of active_
   uint64_t next_search_frame_ = 0;        // no misfit search before
   int search_backoff_ = 1;
+  bool search_active_ = false;            // a search spread over frame sets
+  int search_next_ = 0;                   // the next camera to leave out
+  double search_all_ = 0;                 // the network's level when it began
+  std::vector<double> search_level_;      // per camera, -1: not left out yet
   std::vector<uint64_t> next_job_frame_;  // per camera: no job before
   std::vector<int> job_backoff_;          // per camera: frame sets after a refusal
   int reorientations_ = 0;

@@ -1200,13 +1200,14 @@ SolutionDiff Floors() {
 }
 
 // What 1 ulp of noise on the image coordinates does to the reference, for
-// each of `iterations` (the options' max_iterations), as tolerances. Three
-// kinds of noise (all coordinates up, all down, alternating): one sample of
-// a chaotic quantity can be far below its typical size (a converged
-// self-calibration: 1 sample 45x below the kernel's rounding difference on
-// one machine, the three together within the safety factor).
+// each of `iterations` (the options' max_iterations), as tolerances, from
+// `kinds` kinds of noise (all coordinates up; all down; alternating). One
+// sample of a chaotic quantity can be far below its typical size: a
+// converged self-calibration (many sweeps, phi tolerance 1e-9) drew one 45x
+// below the kernel's rounding difference on one machine, the three
+// together within the safety factor; a few sweeps are not chaotic yet.
 SolutionDiff Tolerances(const Network& start, AdjustmentOptions options,
-                        std::span<const int> iterations) {
+                        std::span<const int> iterations, int kinds = 1) {
   SolutionDiff t;
   for (int k : iterations) {
     options.max_iterations = k;
@@ -1214,7 +1215,7 @@ SolutionDiff Tolerances(const Network& start, AdjustmentOptions options,
     ReferenceAdjuster ra(options);
     EXPECT_TRUE(ra.Prepare(a).ok());
     const Solution sa = ra.Solve(&a);
-    for (int kind = 0; kind < 3; ++kind) {
+    for (int kind = 0; kind < kinds; ++kind) {
       Network b = start;
       for (size_t o = 0; o < b.observations.size(); ++o) {
         const double up = kind == 0 || (kind == 2 && o % 2 == 0) ? 1 : -1;
@@ -1349,7 +1350,8 @@ TEST(SweepKernel, ConvergedSolveMatchesReference) {
       const int k[] = {options.max_iterations};
       // Both stop at the same iteration; the states agree to rounding.
       ExpectSameSolution(c.name + " converged " + std::string(MethodName(m)),
-                         Tolerances(sim.network, options, k), p.ref_net, p.ref, p.fast_net, p.fast);
+                         Tolerances(sim.network, options, k, 3), p.ref_net, p.ref, p.fast_net,
+                         p.fast);
     }
   }
 }

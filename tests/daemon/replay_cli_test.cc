@@ -11,6 +11,7 @@
 #include <nlohmann/json.hpp>
 #include <sstream>
 
+#include "drivers/player/ground_truth.h"
 #include "tests/support/process.h"
 #include "tests/support/rendered_recording.h"
 
@@ -158,8 +159,8 @@ TEST_F(ReplayCliTest, ScoresListedAndNewTargetsAgainstTheGroundTruth) {
 // four cameras its error spreads into the other three (3D error RMS 0.24
 // mm, sigma0 6.7 if it stays in; none of them stands out), so it is found
 // by solving without each camera in turn, and taken out of the network in
-// every frame set (summary: out_of_network); the other three measure the
-// part as well as four do.
+// every frame set from then on (summary: out_of_network); the other three
+// measure the part as well as four do.
 TEST_F(ReplayCliTest, CameraWhoseInteriorChangedIsTakenOutOfTheNetwork) {
   const std::string demo = ReadFile(std::string(SEPADJ_SOURCE_DIR) + "/config/demo.yaml");
   const std::string nominal = "intrinsics: {fx: 1400, fy: 1400, cx: 511.5, cy: 511.5}";
@@ -186,18 +187,50 @@ TEST_F(ReplayCliTest, CameraWhoseInteriorChangedIsTakenOutOfTheNetwork) {
                     rec.string(), "--frames", "12"});
   const std::string sim_out = sim.ReadAll();
   ASSERT_EQ(sim.Wait(), 0) << sim_out;
-  ChildProcess replay({SEPADJ_CLI, "replay", rec.string(), "--config", config.string(), "--json"});
+  const fs::path results = dir_ / "r.jsonl";
+  ChildProcess replay({SEPADJ_CLI, "replay", rec.string(), "--config", config.string(), "-o",
+                       results.string(), "--json"});
   const std::string out = replay.ReadAll();
   ASSERT_EQ(replay.Wait(), 0) << out;
   const nlohmann::json summary = nlohmann::json::parse(out);
   EXPECT_EQ(summary.at("frame_sets"), 12);
-  EXPECT_EQ(summary.at("out_of_network"), nlohmann::json({{"cam3", 12}})) << out;
-  EXPECT_EQ(summary.at("camera_missing"), 12);
-  const nlohmann::json& truth = summary.at("truth");
-  EXPECT_EQ(truth.at("points").get<int>(), 12 * 24) << truth.dump();
-  EXPECT_LT(truth.at("rms_3d").get<double>(), 0.05);  // mm
-  EXPECT_LT(truth.at("normalised_rms").get<double>(), 1.6);
-  EXPECT_LT(summary.at("sigma0_median").get<double>(), 1.5);
+  // Found in the first set when the solver's budget (the demo's 2 ms)
+  // holds the search's four solves; a slower build spreads them over the
+  // first sets (one a set: out from the fourth).
+  ASSERT_TRUE(summary.at("out_of_network").contains("cam3")) << out;
+  EXPECT_EQ(summary.at("out_of_network").size(), 1u) << out;
+  const int out_sets = summary.at("out_of_network").at("cam3").get<int>();
+  EXPECT_GE(out_sets, 9) << out;
+  EXPECT_EQ(summary.at("camera_missing").get<int>(), out_sets);
+  // From then on every set, measured by the other three as well as four
+  // sound cameras measure (3D error RMS 0.032 mm; 0.24 with cam3 in).
+  auto truth = drivers::ReadGroundTruth(rec.string());
+  ASSERT_TRUE(truth.ok()) << truth.error().message;
+  const std::vector<std::string> lines = SplitLines(ReadFile(results));
+  ASSERT_EQ(lines.size(), 12u);
+  bool out_yet = false;
+  for (const std::string& line : lines) {
+    const nlohmann::json j = nlohmann::json::parse(line);
+    const uint64_t seq = j.at("sequence").get<uint64_t>();
+    const bool missing = (j.at("flags").get<uint32_t>() & 0x1) != 0;
+    EXPECT_TRUE(missing || !out_yet) << "set " << seq << ": cam3 back in";
+    out_yet = out_yet || missing;
+    if (!missing) continue;
+    const drivers::GroundTruthFrame* gt = truth->FindSequence(seq);
+    ASSERT_NE(gt, nullptr) << seq;
+    double sum_sq = 0;
+    int n = 0;
+    for (const nlohmann::json& t : j.at("targets")) {
+      if (!(t.at("flags").get<uint32_t>() & 0x1)) continue;  // measured only
+      const drivers::GroundTruthPoint* p = gt->Find(t.at("id").get<int64_t>());
+      ASSERT_NE(p, nullptr);
+      const auto xyz = t.at("xyz").get<std::vector<double>>();
+      sum_sq += (Eigen::Vector3d(xyz[0], xyz[1], xyz[2]) - p->xyz).squaredNorm();
+      ++n;
+    }
+    ASSERT_GE(n, 20) << "set " << seq;
+    EXPECT_LT(std::sqrt(sum_sq / n), 0.06) << "set " << seq;  // mm
+  }
 }
 
 TEST_F(ReplayCliTest, RecordingWithoutTheCellsCameraIsRefused) {
