@@ -182,7 +182,13 @@ TEST_F(ReplayCliTest, CameraWhoseInteriorChangedIsTakenOutOfTheNetwork) {
   };
   const fs::path rendered = dir_ / "rendered.yaml", config = dir_ / "cell.yaml", rec = dir_ / "rec";
   std::ofstream(rendered) << absolute_profile(changed);
-  std::ofstream(config) << absolute_profile(demo);
+  // No solver budget: the search's five solves always fit (under ASan the
+  // demo's 2 ms holds the frame's own solve but not one more).
+  std::string unbounded = demo;
+  const std::string budget = "time_budget_us: 2000";
+  ASSERT_NE(unbounded.find(budget), std::string::npos);
+  unbounded.replace(unbounded.find(budget), budget.size(), "time_budget_us: 0");
+  std::ofstream(config) << absolute_profile(unbounded);
   ChildProcess sim({SEPADJ_CLI, "simulate", "--config", rendered.string(), "--recording",
                     rec.string(), "--frames", "12"});
   const std::string sim_out = sim.ReadAll();
@@ -194,13 +200,10 @@ TEST_F(ReplayCliTest, CameraWhoseInteriorChangedIsTakenOutOfTheNetwork) {
   ASSERT_EQ(replay.Wait(), 0) << out;
   const nlohmann::json summary = nlohmann::json::parse(out);
   EXPECT_EQ(summary.at("frame_sets"), 12);
-  // Found in the first set when the solver's budget (the demo's 2 ms)
-  // holds the search's four solves; a slower build spreads them over the
-  // first sets (one a set: out from the fourth).
   ASSERT_TRUE(summary.at("out_of_network").contains("cam3")) << out;
   EXPECT_EQ(summary.at("out_of_network").size(), 1u) << out;
   const int out_sets = summary.at("out_of_network").at("cam3").get<int>();
-  EXPECT_GE(out_sets, 9) << out;
+  EXPECT_EQ(out_sets, 12) << out;
   EXPECT_EQ(summary.at("camera_missing").get<int>(), out_sets);
   // From then on every set, measured by the other three as well as four
   // sound cameras measure (3D error RMS 0.032 mm; 0.24 with cam3 in).

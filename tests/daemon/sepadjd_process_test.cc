@@ -396,7 +396,12 @@ TEST_F(SepadjdTest, CameraThatNoLongerFitsIsReportedOutOfTheNetwork) {
   // the frames carry kFrameCameraMissing and the other cameras measure.
   const fs::path rec = dir_ / "rec", cell = dir_ / "cell.yaml", rendered = dir_ / "rendered.yaml",
                  results = dir_ / "r.jsonl";
-  const std::string text = CellYaml(results, 30);
+  // No solver budget: the search's solves always fit (under ASan the
+  // demo's 2 ms holds the frame's own solve but not one more).
+  std::string text = CellYaml(results, 30);
+  const std::string budget = "time_budget_us: 2000";
+  ASSERT_NE(text.find(budget), std::string::npos);
+  text.replace(text.find(budget), budget.size(), "time_budget_us: 0");
   const std::string nominal = "intrinsics: {fx: 1400, fy: 1400, cx: 511.5, cy: 511.5}";
   const size_t cam3 = text.rfind(nominal);
   ASSERT_NE(cam3, std::string::npos);
@@ -429,8 +434,7 @@ TEST_F(SepadjdTest, CameraThatNoLongerFitsIsReportedOutOfTheNetwork) {
   }
   const std::vector<std::string> lines = SplitLines(ReadFile(results));
   ASSERT_EQ(lines.size(), 60u);
-  // Out from the first set (a slower build spreads the search over the
-  // first few), and from then on in every set.
+  // Out from the first set on.
   size_t first_out = lines.size();
   for (size_t k = 0; k < lines.size(); ++k) {
     const nlohmann::json j = nlohmann::json::parse(lines[k]);
@@ -446,7 +450,7 @@ TEST_F(SepadjdTest, CameraThatNoLongerFitsIsReportedOutOfTheNetwork) {
     }
     EXPECT_GE(measured, 20) << "frame " << k;
   }
-  EXPECT_LE(first_out, 4u);
+  EXPECT_EQ(first_out, 0u);
 }
 
 TEST_F(SepadjdTest, DemoCellOverDdsAgreesWithResultsAndGroundTruth) {
