@@ -153,8 +153,7 @@ Result<std::unique_ptr<MeasurementPipeline>> MeasurementPipeline::Create(
   p->loo_median_.assign(nc, -1.0);
   p->search_level_.assign(nc, -1.0);
   p->active_saved_.resize(p->points_);
-  p->next_job_frame_.assign(nc, 0);
-  p->job_backoff_.assign(nc, 1);
+  p->job_backoff_.assign(nc, Backoff{});
   p->job_control_.resize(p->control_points_.size());
   p->job_uv_.resize(p->max_detections_);
   p->predictions_.assign(net.cameras.size(), std::vector<Prediction>(p->points_));
@@ -358,7 +357,7 @@ const output::FrameOutput& MeasurementPipeline::Measure(Clock0 t0, Clock0 t1,
       candidate = job_camera_;
       candidate_pose = job_result_.cam_from_world;
     } else if (bumped_[job_camera_]) {
-      RefuseJob(job_camera_);
+      job_backoff_[job_camera_].Refuse(frame_count_);
     }
     mail_.store(kMailIdle, std::memory_order_release);
   }
@@ -433,11 +432,11 @@ const output::FrameOutput& MeasurementPipeline::Measure(Clock0 t0, Clock0 t1,
             control_matched >= b.accept_fraction * control_projected &&
             rms < 0.5 * options_.match.gate_px && CandidateResidualMedian(j) <= residual_limit) {
           bumped_[j] = 0;
-          job_backoff_[j] = 1;
+          job_backoff_[j].Reset();
           network_.cameras[j].cam_from_world = candidate_pose;
           ++reorientations_;
         } else {
-          RefuseJob(j);
+          job_backoff_[j].Refuse(frame_count_);
         }
         continue;
       }
@@ -456,7 +455,7 @@ const output::FrameOutput& MeasurementPipeline::Measure(Clock0 t0, Clock0 t1,
     if (mail_.load(std::memory_order_acquire) == kMailIdle) {
       for (int step = 1; step <= n_cameras; ++step) {
         const int j = (std::max(job_camera_, 0) + step) % n_cameras;
-        if (!bumped_[j] || !camera_ok_[j] || frame_count_ < next_job_frame_[j]) continue;
+        if (!bumped_[j] || !camera_ok_[j] || !job_backoff_[j].Due(frame_count_)) continue;
         const Camera& camera = network_.cameras[j];
         job_camera_ = j;
         job_intrinsics_ = camera.intrinsics;
@@ -574,7 +573,8 @@ const output::FrameOutput& MeasurementPipeline::Measure(Clock0 t0, Clock0 t1,
   int misfits = options_.bump.enabled ? JudgeResiduals(*solved, true) : kResidualsFit;
   // What is left of the frame's solver budget, for the solves below.
   auto budget_left = [&] { return budget_us - Micros(t2, Clock::now()); };
-  if (misfits == kResidualsSuspect && !search_active_ && frame_count_ >= next_search_frame_) {
+  auto budget_rest = [&] { return budget_us > 0 ? std::max(budget_left(), 1.0) : 0.0; };
+  if (misfits == kResidualsSuspect && !search_active_ && search_backoff_.Due(frame_count_)) {
     search_active_ = true;
     search_next_ = 0;
     search_all_ = residual_reference_;
@@ -604,18 +604,16 @@ const output::FrameOutput& MeasurementPipeline::Measure(Clock0 t0, Clock0 t1,
       if (misfit >= 0) {
         bumped_[misfit] = 1;
         misfits = 1;
-        search_backoff_ = 1;
+        search_backoff_.Reset();
       } else {
         // Not one camera (the part, the light, every camera): not searched
         // again for a while.
-        next_search_frame_ = frame_count_ + static_cast<uint64_t>(search_backoff_);
-        search_backoff_ = std::min(2 * search_backoff_, 256);
+        search_backoff_.Refuse(frame_count_);
       }
     }
     if (solved_other && misfits == 0) {  // this frame set's solve, again
-      for (int i = 0; i < points_; ++i) network_.points[i].xyz = previous_xyz_[i];
-      for (int j = 0; j < n_cameras; ++j) network_.cameras[j].cam_from_world = previous_pose_[j];
-      adjuster_.SetTimeBudget(budget_us > 0 ? std::max(budget_left(), 1.0) : 0);
+      RestoreStateBeforeSolve();
+      adjuster_.SetTimeBudget(budget_rest());
       solved = &adjuster_.Solve(&network_, active_);
       JudgeResiduals(*solved, false);
     }
@@ -629,10 +627,9 @@ const output::FrameOutput& MeasurementPipeline::Measure(Clock0 t0, Clock0 t1,
       std::fill_n(active_.begin() + static_cast<ptrdiff_t>(j) * points_, points_, 0);
       std::fill_n(labels_.begin() + static_cast<ptrdiff_t>(j) * max_d, label_count_[j], kNoTarget);
     }
-    for (int i = 0; i < points_; ++i) network_.points[i].xyz = previous_xyz_[i];
-    for (int j = 0; j < n_cameras; ++j) network_.cameras[j].cam_from_world = previous_pose_[j];
+    RestoreStateBeforeSolve();
     cameras_used = CamerasUsed();
-    adjuster_.SetTimeBudget(budget_us > 0 ? std::max(budget_left(), 1.0) : 0);
+    adjuster_.SetTimeBudget(budget_rest());
     solved = &adjuster_.Solve(&network_, active_);
     JudgeResiduals(*solved, false);
   }
@@ -656,8 +653,7 @@ const output::FrameOutput& MeasurementPipeline::Measure(Clock0 t0, Clock0 t1,
   if (failed || cameras_used < 2) {
     // Nothing of this frame set is a measurement: keep the last state.
     f.flags |= output::kFrameDegenerate;
-    for (int i = 0; i < points_; ++i) network_.points[i].xyz = previous_xyz_[i];
-    for (int j = 0; j < n_cameras; ++j) network_.cameras[j].cam_from_world = previous_pose_[j];
+    RestoreStateBeforeSolve();
     for (output::TargetOutput& t : f.targets) {
       if (!(t.flags & output::kTargetMeasured)) continue;
       t.flags &= ~output::kTargetMeasured;
@@ -771,8 +767,7 @@ double MeasurementPipeline::LeaveOneOutLevel(int c) noexcept {
   uint8_t* row = active_.data() + static_cast<ptrdiff_t>(c) * points_;
   std::copy_n(row, points_, active_saved_.data());
   std::fill_n(row, points_, 0);
-  for (int i = 0; i < points_; ++i) network_.points[i].xyz = previous_xyz_[i];
-  for (int j = 0; j < n_cameras; ++j) network_.cameras[j].cam_from_world = previous_pose_[j];
+  RestoreStateBeforeSolve();
   const Solution& t = adjuster_.Solve(&network_, active_);
   double level = std::numeric_limits<double>::infinity();
   if (t.summary.termination != Termination::kNumericalFailure) {
@@ -822,9 +817,9 @@ double MeasurementPipeline::CandidateResidualMedian(int j) noexcept {
   return n > 0 ? Median(scratch, n) : -1;
 }
 
-void MeasurementPipeline::RefuseJob(int j) noexcept {
-  next_job_frame_[j] = frame_count_ + static_cast<uint64_t>(job_backoff_[j]);
-  job_backoff_[j] = std::min(2 * job_backoff_[j], 256);
+void MeasurementPipeline::RestoreStateBeforeSolve() noexcept {
+  for (int i = 0; i < points_; ++i) network_.points[i].xyz = previous_xyz_[i];
+  for (int j = 0; j < cameras(); ++j) network_.cameras[j].cam_from_world = previous_pose_[j];
 }
 
 }  // namespace sepadj

@@ -99,6 +99,7 @@
 #pragma once
 
 #include <Eigen/Core>
+#include <algorithm>
 #include <atomic>
 #include <chrono>
 #include <climits>
@@ -279,8 +280,8 @@ class MeasurementPipeline {
   // The median of |v / sigma_px| of camera j's control matches in this
   // frame set (matched with the candidate pose), or -1 without any.
   double CandidateResidualMedian(int j) noexcept;
-  // A re-orientation of camera j refused: the next job after a back-off.
-  void RefuseJob(int j) noexcept;
+  // The points and poses as they were before this frame set's solve.
+  void RestoreStateBeforeSolve() noexcept;
 
   PipelineOptions options_;
   Network network_;
@@ -329,14 +330,23 @@ class MeasurementPipeline {
   double residual_reference_ = 0;         // median of the judged medians
   std::vector<double> loo_median_;        // per camera, a solve without one
   std::vector<uint8_t> active_saved_;     // one camera's row of active_
-  uint64_t next_search_frame_ = 0;        // no misfit search before
-  int search_backoff_ = 1;
   bool search_active_ = false;            // a search spread over frame sets
   int search_next_ = 0;                   // the next camera to leave out
   double search_all_ = 0;                 // the network's level when it began
   std::vector<double> search_level_;      // per camera, -1: not left out yet
-  std::vector<uint64_t> next_job_frame_;  // per camera: no job before
-  std::vector<int> job_backoff_;          // per camera: frame sets after a refusal
+  // A wait after a refusal: 1, 2, 4 ... 256 frame sets, 0 once reset.
+  struct Backoff {
+    uint64_t next = 0;  // not before this frame set
+    int wait = 1;
+    bool Due(uint64_t frame) const { return frame >= next; }
+    void Refuse(uint64_t frame) {
+      next = frame + static_cast<uint64_t>(wait);
+      wait = std::min(2 * wait, 256);
+    }
+    void Reset() { wait = 1; }
+  };
+  std::vector<Backoff> job_backoff_;  // per camera: its re-orientation jobs
+  Backoff search_backoff_;            // the misfit search
   int reorientations_ = 0;
   enum : int { kMailIdle, kMailPosted, kMailDone };
   std::atomic<int> mail_{kMailIdle};
