@@ -158,7 +158,7 @@ bool DdsPublisher::WriteStatus(const output::StatusOutput& status) {
   for (size_t i = 0; i < status.cameras.size(); ++i) {
     const output::CameraStatusOutput& c = status.cameras[i];
     camera_status_buffer_[i] = {const_cast<char*>(c.camera_id.c_str()), c.ok, c.frames,
-                                c.frames_lost};
+                                c.frames_lost, c.in_network};
     ok_count += c.ok ? 1 : 0;
   }
   sepadj_Status s{};

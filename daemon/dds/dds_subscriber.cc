@@ -61,7 +61,8 @@ void Decode(const sepadj_Status& s, ReceivedStatus* out) {
   st.cameras.clear();
   for (uint32_t i = 0; i < s.cameras._length; ++i) {
     const sepadj_CameraStatus& c = s.cameras._buffer[i];
-    st.cameras.push_back({c.camera_id ? c.camera_id : "", c.ok, c.frames, c.frames_lost});
+    st.cameras.push_back(
+        {c.camera_id ? c.camera_id : "", c.ok, c.frames, c.frames_lost, c.in_network});
   }
   st.frame_sets = s.frame_sets;
   st.frames_published = s.frames_published;

@@ -64,7 +64,8 @@ nlohmann::json StatusToJson(const std::string& system_id, const StatusOutput& st
     cameras.push_back({{"camera_id", c.camera_id},
                        {"ok", c.ok},
                        {"frames", c.frames},
-                       {"frames_lost", c.frames_lost}});
+                       {"frames_lost", c.frames_lost},
+                       {"in_network", c.in_network}});
     ok += c.ok ? 1 : 0;
   }
   return {{"system_id", system_id},

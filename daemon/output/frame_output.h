@@ -18,6 +18,7 @@ struct CameraStatusOutput {
   bool ok = false;
   uint64_t frames = 0;
   uint64_t frames_lost = 0;
+  bool in_network = true;  // its observations are used (false: taken out, re-orienting)
 };
 
 // Not on the real-time path (strings): posted about once a second.

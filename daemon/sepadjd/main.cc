@@ -228,6 +228,7 @@ int Run(const Args& args) {
   const auto watchdog_half = std::chrono::microseconds(watchdog_us / 2);
   Clock::time_point next_frame = Clock::now();
   Clock::time_point next_status = next_frame + std::chrono::seconds(1);
+  Clock::time_point last_status_time = next_frame;
   Clock::time_point next_watchdog = next_frame;
   uint64_t sequence = 0, frame_sets_at_last_status = 0;
   bool ready = false, stopping = false;
@@ -247,13 +248,19 @@ int Run(const Args& args) {
         Clock::duration(stats.last_frame_ns.load(std::memory_order_relaxed))};
     if (!ready && frame_sets > 0) {
       ready = true;
-      post_status(output::DaemonState::kRunning, "running");
+      // The first status of the running daemon at once, with the cameras'
+      // state (a camera may be out of the network from the first set).
+      next_status = now;
       notifier.Ready();
       spdlog::info("sepadjd: first frame set solved, ready");
     }
     if (now >= next_status) {
-      status.frame_rate_hz = static_cast<double>(frame_sets - frame_sets_at_last_status);
+      const double elapsed_s = std::chrono::duration<double>(now - last_status_time).count();
+      status.frame_rate_hz =
+          elapsed_s > 0 ? static_cast<double>(frame_sets - frame_sets_at_last_status) / elapsed_s
+                        : 0;
       frame_sets_at_last_status = frame_sets;
+      last_status_time = now;
       status.frame_sets = frame_sets;
       status.frames_not_converged = stats.not_converged.load();
       next_status += std::chrono::seconds(1);
@@ -267,6 +274,7 @@ int Run(const Args& args) {
           status.cameras[j].ok = counters[j].ok;
           status.cameras[j].frames = counters[j].frames;
           status.cameras[j].frames_lost = counters[j].dropped + counters[j].errors;
+          status.cameras[j].in_network = counters[j].ok && !counters[j].out_of_network;
           if (!counters[j].ok) {
             ++lost;
             message += (lost == 1 ? "; camera lost: " : ", ") + status.cameras[j].camera_id;

@@ -208,7 +208,7 @@ TEST(DdsListen, LateJoinerGetsStatusAndPoses) {
   status.time_ns = 1765700000123456789LL;
   status.state = output::DaemonState::kDegraded;
   status.frame_rate_hz = 29.97;
-  status.cameras = {{"cam0", true, 1200, 0}, {"cam1", false, 1150, 50}};
+  status.cameras = {{"cam0", true, 1200, 0, true}, {"cam1", false, 1150, 50, false}};
   status.frame_sets = 1190;
   status.frames_not_converged = 3;
   status.message = "cam1 lost";

@@ -416,6 +416,13 @@ TEST_F(SepadjdTest, CameraThatNoLongerFitsIsReportedOutOfTheNetwork) {
     const std::string out = sim.ReadAll();
     ASSERT_EQ(sim.Wait(), 0) << out;
   }
+  // What an integrator's controller sees: the DDS status topic.
+  ::setenv("CYCLONEDDS_URI",
+           ("file://" + std::string(SEPADJ_SOURCE_DIR) + "/config/cyclonedds-loopback.xml").c_str(),
+           1);
+  ChildProcess listen({SEPADJ_CLI, "listen", "--domain", "86", "--prefix", "sepadj_", "--topic",
+                       "status", "--format", "jsonl", "--timeout", "120"});
+  std::this_thread::sleep_for(std::chrono::milliseconds(500));  // let it join first
   NotifySocket notify(dir_ / "notify");
   ASSERT_TRUE(notify.bound());
   const auto process = StartUnderNotify(
@@ -432,6 +439,31 @@ TEST_F(SepadjdTest, CameraThatNoLongerFitsIsReportedOutOfTheNetwork) {
   for (const std::string& m : notify.messages()) {
     EXPECT_EQ(m.find("camera lost"), std::string::npos) << m;  // it delivers
   }
+  // Every status from the first set on: DEGRADED, cam3 delivering (ok) but
+  // not in the network, the other four in it; the last one is STOPPING.
+  std::string heard = listen.ReadUntil("\"state\":\"stopping\"", 20'000);
+  listen.Kill();
+  heard += listen.ReadAll();
+  listen.Wait();
+  const std::vector<std::string> statuses = SplitLines(heard);
+  int degraded = 0;
+  for (const std::string& line : statuses) {
+    const nlohmann::json s = nlohmann::json::parse(line);
+    const std::string state = s.at("state").get<std::string>();
+    if (state == "starting" || state == "stopping") continue;
+    EXPECT_EQ(state, "degraded") << line;
+    degraded += state == "degraded" ? 1 : 0;
+    EXPECT_EQ(s.at("cameras_lost"), 0) << line;
+    for (const nlohmann::json& c : s.at("cameras")) {
+      const bool is_cam3 = c.at("camera_id") == "cam3";
+      EXPECT_EQ(c.at("in_network").get<bool>(), !is_cam3) << line;
+      EXPECT_TRUE(c.at("ok").get<bool>()) << line;
+    }
+  }
+  std::printf("%zu status samples, %d degraded\n", statuses.size(), degraded);
+  EXPECT_GE(degraded, 1);
+  ASSERT_FALSE(statuses.empty());
+  EXPECT_EQ(nlohmann::json::parse(statuses.back()).at("state"), "stopping");
   const std::vector<std::string> lines = SplitLines(ReadFile(results));
   ASSERT_EQ(lines.size(), 60u);
   // Out from the first set on.
