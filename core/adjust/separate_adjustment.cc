@@ -221,7 +221,12 @@ Status SeparateAdjuster::Prepare(const Network& network) {
   for (int j = 0; j < n_cameras_; ++j) camera_moves_[j] = camera_blocks_[j].pose_adjusted ? 1 : 0;
 
   // Packed layout, camera state.
-  packed_.Build(network, point_adjusted_mask_);
+  {
+    // The points the similarity correction holds in few groups (see Build).
+    std::vector<unsigned char> held(n_points_);
+    for (int i = 0; i < n_points_; ++i) held[i] = similarity_mask_[i] != 7u ? 1 : 0;
+    packed_.Build(network, point_adjusted_mask_, held);
+  }
   packed_.SetSimilarityMask(similarity_mask_);
   pose_.resize(n_cameras_);
   intrinsics_.resize(n_cameras_);

@@ -684,7 +684,8 @@ void MakeCameraParams(const Rigid3& pose, const Intrinsics& in, CameraKind kind,
 
 // --- Layout -----------------------------------------------------------------------
 
-void PackedNetwork::Build(const Network& network, std::span<const unsigned char> adjusted_mask) {
+void PackedNetwork::Build(const Network& network, std::span<const unsigned char> adjusted_mask,
+                          std::span<const unsigned char> pack_first) {
   const int n_points = static_cast<int>(network.points.size());
   const int n_obs = static_cast<int>(network.observations.size());
   n_cameras_ = static_cast<int>(network.cameras.size());
@@ -703,15 +704,22 @@ void PackedNetwork::Build(const Network& network, std::span<const unsigned char>
                        return network.observations[a].camera < network.observations[b].camera;
                      });
   }
-  // Points sorted by their camera sequence, so that groups share cameras.
+  // Points sorted by their camera sequence, so that groups share cameras,
+  // and within one sequence the pack_first points first.
   std::vector<int> order(n_points);
   std::iota(order.begin(), order.end(), 0);
-  std::stable_sort(order.begin(), order.end(), [&](int a, int b) {
+  const auto sequence_less = [&](int a, int b) {
     return std::lexicographical_compare(
         by_point.begin() + begin[a], by_point.begin() + begin[a + 1], by_point.begin() + begin[b],
         by_point.begin() + begin[b + 1], [&](int p, int q) {
           return network.observations[p].camera < network.observations[q].camera;
         });
+  };
+  const auto first = [&](int i) { return !pack_first.empty() && pack_first[i] != 0; };
+  std::stable_sort(order.begin(), order.end(), [&](int a, int b) {
+    if (sequence_less(a, b)) return true;
+    if (sequence_less(b, a)) return false;
+    return first(a) && !first(b);
   });
 
   n_groups_ = (n_points + W - 1) / W;

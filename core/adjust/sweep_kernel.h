@@ -203,8 +203,13 @@ class PackedNetwork {
  public:
   // Builds the layout for `network`'s structure (and the observations'
   // sigma_px, which LoadValues refreshes). `point_adjusted_mask[i]` bit a:
-  // coordinate a of point i is an unknown. Allocates.
-  void Build(const Network& network, std::span<const unsigned char> point_adjusted_mask);
+  // coordinate a of point i is an unknown. Points with `pack_first[i]` set
+  // (empty: none) go before the others seen by the same cameras, so that
+  // they share groups: the similarity correction's held points (control),
+  // whose system then visits few groups instead of one per control point.
+  // Allocates.
+  void Build(const Network& network, std::span<const unsigned char> point_adjusted_mask,
+             std::span<const unsigned char> pack_first = {});
 
   // Loads the values of a solve: point coordinates, control values, image
   // coordinates (through the cameras' kinds in `cameras`, parallel to
