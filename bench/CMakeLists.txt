@@ -17,3 +17,14 @@ foreach(src ${SEPADJ_BENCH_SOURCES})
     endif()
   endif()
 endforeach()
+
+# The kernels' vector operations, counted (not timed): the adjustment's
+# sources built over the counting vector type of sweep_kernel.h.
+file(GLOB SEPADJ_COUNTED_SOURCES CONFIGURE_DEPENDS ${PROJECT_SOURCE_DIR}/core/adjust/*.cc
+     ${PROJECT_SOURCE_DIR}/core/camera/*.cc ${PROJECT_SOURCE_DIR}/core/geometry/*.cc
+     ${PROJECT_SOURCE_DIR}/core/network/*.cc ${PROJECT_SOURCE_DIR}/core/sim/network_sim.cc)
+add_executable(kernel_op_count kernel_op_count.cc ${SEPADJ_COUNTED_SOURCES})
+target_include_directories(kernel_op_count PRIVATE ${PROJECT_SOURCE_DIR})
+target_compile_definitions(kernel_op_count PRIVATE SEPADJ_COUNT_OPS)
+target_link_libraries(kernel_op_count PRIVATE Eigen3::Eigen nlohmann_json::nlohmann_json
+                      spdlog::spdlog opencv_core opencv_calib3d Threads::Threads)

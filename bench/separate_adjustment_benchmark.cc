@@ -18,14 +18,20 @@
 //   phi_gap   (phi - phi_opt) / phi_opt, phi_opt from a long run
 // with and without the covariances (argument 1 / 0).
 //
-//   build/perf/bench/separate_adjustment_benchmark --benchmark_filter=Cost
+// BM_FmaPeak: the machine's FMA rate, the reference for C (see there).
+//
+//   build/release/bench/separate_adjustment_benchmark --benchmark_filter='Cost|FmaPeak'
+
 #include <benchmark/benchmark.h>
+#include <immintrin.h>
 
 #include <chrono>
 #include <ctime>
 
 #include "core/adjust/separate_adjustment.h"
 #include "core/sim/network_sim.h"
+
+#define SEPADJ_BENCH_INLINE inline __attribute__((always_inline))
 
 namespace sepadj {
 namespace {
@@ -123,6 +129,49 @@ void BM_WarmSolve(benchmark::State& state) {
   state.counters["phi_gap"] = (phi - phi_opt) / phi_opt;
 }
 BENCHMARK(BM_WarmSolve)->Arg(0)->Arg(1)->UseManualTime()->Unit(benchmark::kMicrosecond);
+
+// The machine's reference for C: the rate of fused multiply-adds in this
+// build's vectors, counted in 8-lane operations (two ymm FMAs of the
+// portable build count as one), from 10 independent chains, enough to fill
+// two FMA pipes of latency 4. With the kernels' operation count per observation-
+// iteration (bench/kernel_op_count: fma + mul) it gives the floor of C on
+// this machine, in the same run as C:
+//   fma8_per_ns  8-lane FMAs per ns of thread CPU time
+#if defined(__AVX512F__)
+using Vec = __m512d;  // one 8-lane operation
+constexpr double kPerVec = 1.0;
+SEPADJ_BENCH_INLINE Vec Splat(double x) { return _mm512_set1_pd(x); }
+SEPADJ_BENCH_INLINE Vec Fma(Vec a, Vec b, Vec c) { return _mm512_fmadd_pd(a, b, c); }
+#else
+using Vec = __m256d;  // half of one
+constexpr double kPerVec = 0.5;
+SEPADJ_BENCH_INLINE Vec Splat(double x) { return _mm256_set1_pd(x); }
+SEPADJ_BENCH_INLINE Vec Fma(Vec a, Vec b, Vec c) { return _mm256_fmadd_pd(a, b, c); }
+#endif
+void BM_FmaPeak(benchmark::State& state) {
+  const Vec b = Splat(0.999999999), c = Splat(1e-9);
+  Vec a0 = Splat(1.0), a1 = Splat(1.1), a2 = Splat(1.2), a3 = Splat(1.3), a4 = Splat(1.4),
+      a5 = Splat(1.5), a6 = Splat(1.6), a7 = Splat(1.7), a8 = Splat(1.8), a9 = Splat(1.9);
+  constexpr long kRounds = 2'000'000;
+  double cpu_s = 0;
+  long fmas = 0;
+  for (auto _ : state) {
+    const double c0 = ThreadCpuSeconds();
+    for (long i = 0; i < kRounds; ++i) {
+      a0 = Fma(a0, b, c), a1 = Fma(a1, b, c), a2 = Fma(a2, b, c), a3 = Fma(a3, b, c);
+      a4 = Fma(a4, b, c), a5 = Fma(a5, b, c), a6 = Fma(a6, b, c), a7 = Fma(a7, b, c);
+      a8 = Fma(a8, b, c), a9 = Fma(a9, b, c);
+      // In registers, each chain kept (no folding across rounds).
+      asm volatile("" : "+v"(a0), "+v"(a1), "+v"(a2), "+v"(a3), "+v"(a4));
+      asm volatile("" : "+v"(a5), "+v"(a6), "+v"(a7), "+v"(a8), "+v"(a9));
+    }
+    cpu_s += ThreadCpuSeconds() - c0;
+    fmas += 10 * kRounds;
+  }
+  benchmark::DoNotOptimize(a0);
+  state.counters["fma8_per_ns"] = kPerVec * static_cast<double>(fmas) / (cpu_s * 1e9);
+}
+BENCHMARK(BM_FmaPeak)->Unit(benchmark::kMillisecond);
 
 }  // namespace
 }  // namespace sepadj

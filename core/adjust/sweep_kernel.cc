@@ -1,11 +1,11 @@
 #include "core/adjust/sweep_kernel.h"
 
 #include <algorithm>
+#include <cmath>
 #include <cstring>
 #include <limits>
 #include <numeric>
-
-#if defined(__AVX2__) || defined(__AVX512F__)
+#if (defined(__AVX2__) || defined(__AVX512F__)) && !defined(SEPADJ_COUNT_OPS)
 #include <immintrin.h>
 #endif
 
@@ -19,7 +19,114 @@ namespace {
 // V: kLanes doubles; M: a lane mask. Fma(a, b, c) = a * b + c, Fnma = c - a * b
 // (fused: FMAs are part of the kernels' rounding, see the header), Fms = a * b - c.
 
-#if defined(__AVX512F__)
+#if defined(SEPADJ_COUNT_OPS)
+}  // namespace
+OpCounts& Ops() {
+  static OpCounts counts;
+  return counts;
+}
+namespace {
+struct V {
+  double v[kLanes];
+};
+struct M {
+  bool m[kLanes];
+};
+template <class F>
+SEPADJ_INLINE V Map(long* counter, F f) {
+  ++*counter;
+  V r;
+  for (int l = 0; l < kLanes; ++l) r.v[l] = f(l);
+  return r;
+}
+SEPADJ_INLINE V Load(const double* p) {
+  return Map(&Ops().load, [&](int l) { return p[l]; });
+}
+SEPADJ_INLINE void Store(double* p, V a) {
+  ++Ops().store;
+  for (int l = 0; l < kLanes; ++l) p[l] = a.v[l];
+}
+SEPADJ_INLINE V Set(double x) {
+  return Map(&Ops().broadcast, [&](int) { return x; });
+}
+SEPADJ_INLINE V Zero() { return Set(0.0); }
+SEPADJ_INLINE V operator+(V a, V b) {
+  return Map(&Ops().add, [&](int l) { return a.v[l] + b.v[l]; });
+}
+SEPADJ_INLINE V operator-(V a, V b) {
+  return Map(&Ops().add, [&](int l) { return a.v[l] - b.v[l]; });
+}
+SEPADJ_INLINE V operator*(V a, V b) {
+  return Map(&Ops().mul, [&](int l) { return a.v[l] * b.v[l]; });
+}
+SEPADJ_INLINE V operator/(V a, V b) {
+  return Map(&Ops().div, [&](int l) { return a.v[l] / b.v[l]; });
+}
+SEPADJ_INLINE V operator-(V a) {
+  return Map(&Ops().add, [&](int l) { return -a.v[l]; });
+}
+SEPADJ_INLINE V Fma(V a, V b, V c) {
+  return Map(&Ops().fma, [&](int l) { return std::fma(a.v[l], b.v[l], c.v[l]); });
+}
+SEPADJ_INLINE V Fnma(V a, V b, V c) {
+  return Map(&Ops().fma, [&](int l) { return std::fma(-a.v[l], b.v[l], c.v[l]); });
+}
+SEPADJ_INLINE V Fms(V a, V b, V c) {
+  return Map(&Ops().fma, [&](int l) { return std::fma(a.v[l], b.v[l], -c.v[l]); });
+}
+SEPADJ_INLINE V Sqrt(V a) {
+  return Map(&Ops().sqrt, [&](int l) { return std::sqrt(a.v[l]); });
+}
+SEPADJ_INLINE V Abs(V a) {
+  return Map(&Ops().other, [&](int l) { return std::abs(a.v[l]); });
+}
+SEPADJ_INLINE V Max(V a, V b) {
+  return Map(&Ops().other, [&](int l) { return std::max(a.v[l], b.v[l]); });
+}
+SEPADJ_INLINE M Compare(V a, V b, bool greater) {
+  ++Ops().other;
+  M r;
+  for (int l = 0; l < kLanes; ++l) r.m[l] = greater ? a.v[l] > b.v[l] : a.v[l] < b.v[l];
+  return r;
+}
+SEPADJ_INLINE M operator>(V a, V b) { return Compare(a, b, true); }
+SEPADJ_INLINE M operator<(V a, V b) { return Compare(a, b, false); }
+SEPADJ_INLINE M operator&(M a, M b) {
+  M r;
+  for (int l = 0; l < kLanes; ++l) r.m[l] = a.m[l] && b.m[l];
+  return r;
+}
+SEPADJ_INLINE M AndNot(M a, M b) {
+  M r;
+  for (int l = 0; l < kLanes; ++l) r.m[l] = a.m[l] && !b.m[l];
+  return r;
+}
+SEPADJ_INLINE M FromBits(LaneBits bits) {
+  M r;
+  for (int l = 0; l < kLanes; ++l) r.m[l] = (bits >> l) & 1u;
+  return r;
+}
+SEPADJ_INLINE LaneBits ToBits(M m) {
+  LaneBits bits = 0;
+  for (int l = 0; l < kLanes; ++l) bits |= m.m[l] ? 1u << l : 0u;
+  return bits;
+}
+SEPADJ_INLINE V Select(M m, V a, V b) {
+  return Map(&Ops().other, [&](int l) { return m.m[l] ? a.v[l] : b.v[l]; });
+}
+SEPADJ_INLINE double Sum(V a) {
+  ++Ops().other;
+  double s = 0;
+  for (int l = 0; l < kLanes; ++l) s += a.v[l];
+  return s;
+}
+SEPADJ_INLINE double MaxLane(V a) {
+  ++Ops().other;
+  double s = a.v[0];
+  for (int l = 1; l < kLanes; ++l) s = std::max(s, a.v[l]);
+  return s;
+}
+#elif defined(__AVX512F__)
 struct V {
   __m512d v;
 };
@@ -132,7 +239,16 @@ SEPADJ_INLINE V Bcast(const double* p) { return Set(*p); }
 
 // Lane c of the result: the sum of the lanes of v[c] (kLanes vectors).
 SEPADJ_INLINE V SumsOfLanes(const V* v) {
-#if defined(__AVX512F__)
+#if defined(SEPADJ_COUNT_OPS)
+  Ops().add += 7;  // the AVX-512 build: 4 + 2 + 1 adds (and 14 shuffles)
+  Ops().other += 14;
+  V r;
+  for (int c = 0; c < kLanes; ++c) {
+    r.v[c] = 0;
+    for (int l = 0; l < kLanes; ++l) r.v[c] += v[c].v[l];
+  }
+  return r;
+#elif defined(__AVX512F__)
   __m512d a[4], b[2];
   for (int k = 0; k < 4; ++k) {
     a[k] = _mm512_add_pd(_mm512_unpacklo_pd(v[2 * k].v, v[2 * k + 1].v),
@@ -369,7 +485,7 @@ SEPADJ_INLINE void IntersectBody(const CameraParams& c, const double* slot, doub
 // Forces v into a register: keeps the compiler from folding an accumulator's
 // load into its FMA as the addend, which costs a register copy per entry.
 SEPADJ_INLINE V InRegister(V v) {
-#if defined(__AVX2__)
+#if defined(__AVX2__) && !defined(SEPADJ_COUNT_OPS)
   asm("" : "+v"(v.v));
 #endif
   return v;

@@ -86,7 +86,11 @@
 
 namespace sepadj::sweep {
 
-#if defined(__AVX512F__)
+#if defined(SEPADJ_COUNT_OPS)
+// bench/kernel_op_count: the kernels over a plain C++ vector type that counts
+// every vector operation (OpCounts below), with the AVX-512 build's 8 lanes.
+inline constexpr int kLanes = 8;
+#elif defined(__AVX512F__)
 inline constexpr int kLanes = 8;
 #elif defined(__AVX2__) && defined(__FMA__)
 inline constexpr int kLanes = 4;
@@ -94,6 +98,18 @@ inline constexpr int kLanes = 4;
 inline constexpr int kLanes = 1;
 #endif
 using LaneBits = uint32_t;  // bit l: lane l
+
+#if defined(SEPADJ_COUNT_OPS)
+// Vector operations of the kernels since the last reset (one per kLanes
+// doubles, as one instruction of the AVX-512 build): multiplies and fused
+// multiply-adds (the FMA pipes), additions, subtractions and negations,
+// divisions, square roots, loads, broadcasts, stores, and the rest (compares,
+// selects, abs, max, horizontal sums).
+struct OpCounts {
+  long fma = 0, mul = 0, add = 0, div = 0, sqrt = 0, load = 0, broadcast = 0, store = 0, other = 0;
+};
+OpCounts& Ops();
+#endif
 
 // Storage of the packed arrays: 64-byte aligned, so that no vector load or
 // store of the kernels splits a cache line (every block in them is a
