@@ -126,7 +126,7 @@ SEPADJ_INLINE double MaxLane(V a) {
   for (int l = 1; l < kLanes; ++l) s = std::max(s, a.v[l]);
   return s;
 }
-#elif defined(__AVX512F__)
+#elif defined(__AVX512F__) && !defined(SEPADJ_YMM)
 struct V {
   __m512d v;
 };
@@ -248,7 +248,7 @@ SEPADJ_INLINE V SumsOfLanes(const V* v) {
     for (int l = 0; l < kLanes; ++l) r.v[c] += v[c].v[l];
   }
   return r;
-#elif defined(__AVX512F__)
+#elif defined(__AVX512F__) && !defined(SEPADJ_YMM)
   __m512d a[4], b[2];
   for (int k = 0; k < 4; ++k) {
     a[k] = _mm512_add_pd(_mm512_unpacklo_pd(v[2 * k].v, v[2 * k + 1].v),

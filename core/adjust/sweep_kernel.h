@@ -90,7 +90,9 @@ namespace sepadj::sweep {
 // bench/kernel_op_count: the kernels over a plain C++ vector type that counts
 // every vector operation (OpCounts below), with the AVX-512 build's 8 lanes.
 inline constexpr int kLanes = 8;
-#elif defined(__AVX512F__)
+#elif defined(__AVX512F__) && !defined(SEPADJ_YMM)
+// (SEPADJ_YMM: the 4-lane AVX2 kernels in an AVX-512 build, i.e. with 32
+// vector registers; an experiment of bench/README.md, no preset.)
 inline constexpr int kLanes = 8;
 #elif defined(__AVX2__) && defined(__FMA__)
 inline constexpr int kLanes = 4;
