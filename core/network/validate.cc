@@ -6,6 +6,7 @@
 #include <algorithm>
 #include <charconv>
 #include <cmath>
+#include <cstdint>
 #include <cstdio>
 #include <map>
 #include <numeric>
@@ -558,6 +559,127 @@ std::string DescribePart(const Network& net, const Part& part) {
   return "cameras " + ListNames(ids, 5) + " and " + std::to_string(part.points.size()) + " points";
 }
 
+// Weakly linked parts of one connected network: cameras that share >= 3
+// points form blocks (union-find), and every split of the blocks into two
+// sides A | B (all of them up to 10 blocks, else each block against the
+// rest) is tested. The points seen from both sides are the link; a
+// similarity of side A (its cameras and the points only A sees) that keeps
+// the link points and A's own control points and fixed cameras where they
+// are changes no residual, so when the link and A's anchors leave a
+// similarity freedom (AnalyseDatum) the datum is under-defined, whatever
+// the rest of the network holds. The blocks only choose which splits to
+// test; a reported split is always a real freedom. The first one found is
+// reported.
+void CheckWeakLinks(const Network& net, const std::vector<bool>& valid_observation, Problems* out) {
+  const size_t nc = net.cameras.size(), np = net.points.size();
+  std::vector<std::vector<size_t>> cameras_of_point(np);
+  for (size_t i = 0; i < net.observations.size(); ++i) {
+    if (!valid_observation[i]) continue;
+    const Observation& o = net.observations[i];
+    cameras_of_point[o.point].push_back(static_cast<size_t>(o.camera));
+  }
+  std::vector<int> shared(nc * nc, 0);
+  for (std::vector<size_t>& cams : cameras_of_point) {
+    std::sort(cams.begin(), cams.end());
+    cams.erase(std::unique(cams.begin(), cams.end()), cams.end());
+    for (size_t a = 0; a < cams.size(); ++a) {
+      for (size_t b = a + 1; b < cams.size(); ++b) ++shared[cams[a] * nc + cams[b]];
+    }
+  }
+  constexpr int kBlockLink = 3;
+  UnionFind uf(nc);
+  for (size_t a = 0; a < nc; ++a) {
+    for (size_t b = a + 1; b < nc; ++b) {
+      if (shared[a * nc + b] >= kBlockLink) uf.Join(a, b);
+    }
+  }
+  std::map<size_t, int> block_of_root;
+  std::vector<int> block(nc, -1);
+  std::vector<char> observed(nc, 0);
+  for (const auto& cams : cameras_of_point) {
+    for (size_t c : cams) observed[c] = 1;
+  }
+  for (size_t c = 0; c < nc; ++c) {
+    if (!observed[c]) continue;
+    const auto [it, inserted] =
+        block_of_root.emplace(uf.Find(c), static_cast<int>(block_of_root.size()));
+    block[c] = it->second;
+  }
+  const int n_blocks = static_cast<int>(block_of_root.size());
+  if (n_blocks < 2 || n_blocks > 64) return;
+  std::vector<uint64_t> point_blocks(np, 0);
+  for (size_t i = 0; i < np; ++i) {
+    for (size_t c : cameras_of_point[i]) point_blocks[i] |= uint64_t{1} << block[c];
+  }
+  std::vector<uint64_t> splits;
+  if (n_blocks <= 10) {
+    // Block 0 on side A: each split once.
+    for (uint64_t a = 1; a < (uint64_t{1} << (n_blocks - 1)); ++a) splits.push_back(a << 1 | 1);
+    splits.push_back(1);
+  } else {
+    for (int k = 0; k < n_blocks; ++k) splits.push_back(uint64_t{1} << k);
+  }
+  const uint64_t all = n_blocks == 64 ? ~uint64_t{0} : (uint64_t{1} << n_blocks) - 1;
+  for (const uint64_t side_a : splits) {
+    if (side_a == all) continue;
+    std::vector<size_t> link;
+    for (size_t i = 0; i < np; ++i) {
+      const uint64_t m = point_blocks[i];
+      if ((m & side_a) != 0 && (m & ~side_a) != 0) link.push_back(i);
+    }
+    if (link.empty()) continue;  // not connected: reported by the parts test
+    std::vector<Eigen::Vector3d> link_xyz;
+    for (size_t i : link) link_xyz.push_back(net.points[i].xyz);
+    if (link.size() >= 3 && !Collinear(link_xyz)) continue;
+    for (const uint64_t side : {side_a, all & ~side_a}) {
+      std::vector<Eigen::Vector3d> anchors = link_xyz, all_xyz;
+      int n_fixed = 0;
+      std::vector<std::string> names;
+      for (size_t c = 0; c < nc; ++c) {
+        if (block[c] < 0 || ((side >> block[c]) & 1) == 0) continue;
+        names.push_back(Quoted(net.cameras[c].id));
+        all_xyz.push_back(net.cameras[c].cam_from_world.Center());
+        if (!net.cameras[c].fixed) continue;
+        anchors.push_back(net.cameras[c].cam_from_world.Center());
+        ++n_fixed;
+      }
+      size_t own_points = 0;
+      for (size_t i = 0; i < np; ++i) {
+        const uint64_t m = point_blocks[i];
+        if (m == 0 || (m & ~side) != 0) continue;
+        ++own_points;
+        all_xyz.push_back(net.points[i].xyz);
+        if (net.points[i].is_control) anchors.push_back(net.points[i].control.xyz);
+      }
+      Eigen::Vector3d c = Eigen::Vector3d::Zero();
+      for (const auto& p : link_xyz) c += p;
+      c /= static_cast<double>(link_xyz.size());
+      double extent = 0;
+      for (const auto& p : all_xyz) extent += (p - c).squaredNorm();
+      extent = all_xyz.empty() ? 1.0 : std::sqrt(extent / static_cast<double>(all_xyz.size()));
+      if (!(extent > 1e-12 * (1.0 + c.norm()))) extent = 1.0;
+      const DatumFreedoms f = AnalyseDatum(anchors, n_fixed, c, extent);
+      if (!f.Any()) continue;
+      std::vector<std::string> link_names;
+      for (size_t i : link) link_names.push_back(std::to_string(net.points[i].id));
+      std::string message =
+          "under-defined: cameras " + ListNames(names, 5) + " (with " + std::to_string(own_points) +
+          " points seen by them alone) are tied to the other cameras by " +
+          std::to_string(link.size()) + " point" + (link.size() == 1 ? "" : "s") + " only (" +
+          (link.size() == 1 ? "point " : "points ") + ListNames(link_names, 5) +
+          (link.size() >= 3 ? ", on one line" : "") + "); relative to the others, ";
+      const double zero = 1e-9 * (c.norm() + extent);
+      const std::vector<std::string> words = DescribeFreedoms(f, zero);
+      for (size_t k = 0; k < words.size(); ++k) message += (k ? "; " : "") + words[k];
+      message +=
+          ": add points seen from cameras of both sides (at least 3, not on one line), or "
+          "give that side its own control points or fixed cameras";
+      out->Add("datum", message);
+      return;
+    }
+  }
+}
+
 void CheckDatum(const Network& net, const std::vector<bool>& valid_observation, Problems* out) {
   const size_t nc = net.cameras.size(), np = net.points.size();
   // A non-finite constraint has been reported already; the rank test would
@@ -604,6 +726,8 @@ void CheckDatum(const Network& net, const std::vector<bool>& valid_observation, 
                             "): the relative position, orientation and scale of the parts "
                             "are free: add points seen from cameras of both parts, or give "
                             "each part control points or fixed cameras");
+    } else {
+      CheckWeakLinks(net, valid_observation, out);
     }
     return;
   }
@@ -621,6 +745,7 @@ void CheckDatum(const Network& net, const std::vector<bool>& valid_observation, 
     }
   }
 
+  bool part_under_defined = false;
   for (const Part& part : parts) {
     std::vector<Eigen::Vector3d> anchors;  // control points and fixed centres
     int n_control = 0, n_fixed = 0;
@@ -692,7 +817,9 @@ void CheckDatum(const Network& net, const std::vector<bool>& valid_observation, 
                                      : " are observed by no camera and so fix nothing)");
     }
     out->Add("datum", message);
+    part_under_defined = true;
   }
+  if (parts.size() == 1 && !part_under_defined) CheckWeakLinks(net, valid_observation, out);
 }
 
 void CheckGeometry(const Network& net, Problems* out) {

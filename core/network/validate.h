@@ -25,6 +25,14 @@
 // Datum (spec "Datum"). A free network (no fixed camera, no control point)
 // must be connected: one block of cameras and points tied by observations.
 // Otherwise each connected part must have its 7 similarity freedoms fixed.
+// A connected network must also not be weakly linked: cameras that share
+// >= 3 points form blocks; for every split of the blocks into two sides
+// (all splits up to 10 blocks, else each block against the rest), the
+// points seen from both sides plus one side's own control points and fixed
+// cameras must fix that side's similarity relative to the other (e.g. two
+// camera groups joined by 2 points: the rotation about their line is free).
+// The blocks only choose the splits tested; a reported split is a real
+// freedom of the normal equations.
 // The test is the rank of the Jacobian of the constraints with respect to a
 // small similarity of the world about the centroid c of the constraining
 // points, with translation t, rotation w and scale s, made dimensionless by

@@ -48,6 +48,44 @@ Rigid3 LookAt(const Eigen::Vector3d& center, const Eigen::Vector3d& target, doub
   return pose;
 }
 
+double CameraAzimuth(const SimOptions& o, int i) {
+  return 2.0 * std::numbers::pi * i / o.cameras + std::numbers::pi / 4;
+}
+
+// |a - b| on the circle, in 0..pi.
+double AngleDistance(double a, double b) {
+  return std::abs(std::remainder(a - b, 2.0 * std::numbers::pi));
+}
+
+// Weakly linked groups: cameras contiguous in azimuth.
+int CameraGroup(const SimOptions& o, int i) { return i * o.camera_groups / o.cameras; }
+
+// Mean azimuth of each group's cameras (increasing with the group: no wrap
+// inside a group).
+std::vector<double> GroupAzimuths(const SimOptions& o) {
+  std::vector<double> sum(o.camera_groups, 0.0);
+  std::vector<int> count(o.camera_groups, 0);
+  for (int i = 0; i < o.cameras; ++i) {
+    sum[CameraGroup(o, i)] += CameraAzimuth(o, i);
+    ++count[CameraGroup(o, i)];
+  }
+  for (int g = 0; g < o.camera_groups; ++g) sum[g] /= count[g];
+  return sum;
+}
+
+// The group whose region holds a target: the nearest mean azimuth.
+int RegionOf(const std::vector<double>& group_azimuth, const Eigen::Vector3d& xyz) {
+  if (group_azimuth.size() == 1) return 0;
+  const double azimuth = std::atan2(xyz.y(), xyz.x());
+  int best = 0;
+  for (int g = 1; g < static_cast<int>(group_azimuth.size()); ++g) {
+    if (AngleDistance(azimuth, group_azimuth[g]) < AngleDistance(azimuth, group_azimuth[best])) {
+      best = g;
+    }
+  }
+  return best;
+}
+
 Rigid3 TruePose(const SimOptions& o, int i) {
   const int n = o.cameras;
   const double alternate = (n >= 5) ? ((i % 2 == 0) ? -1.0 : 1.0) : 0.0;
@@ -64,7 +102,7 @@ Rigid3 TruePose(const SimOptions& o, int i) {
       elevation_deg = 66 + 6 * alternate;
       break;
   }
-  const double azimuth = 2.0 * std::numbers::pi * i / n + std::numbers::pi / 4;
+  const double azimuth = CameraAzimuth(o, i);
   const double e = elevation_deg * kDegToRad;
   const Eigen::Vector3d center =
       o.distance * Eigen::Vector3d(std::cos(e) * std::cos(azimuth), std::cos(e) * std::sin(azimuth),
@@ -189,6 +227,104 @@ bool InFrontOfAll(const Network& network, const std::vector<int>& cameras,
   return true;
 }
 
+// sigma * N(0, 1)^3 as its own rounded value: inlined into `x + ...` the
+// compiler may fuse the multiply and the add (FMA) or not, depending on
+// what else SimulateNetwork holds, and a seed would no longer give the same
+// network after an unrelated change (the camera groups did that, here).
+[[gnu::noinline]] Eigen::Vector3d StartError(Rng* rng, double sigma) { return rng->Normal3(sigma); }
+
+// Link targets of consecutive groups: the nearest to their bisector that
+// two cameras of each group can see. No random numbers drawn. Kept out of
+// SimulateNetwork (noinline) so that its code, and so the rounding of its
+// expressions, stays as it was for one group.
+[[gnu::noinline]] Status ChooseLinkTargets(
+    const SimOptions& o, const std::vector<Camera>& cameras,
+    const std::vector<Eigen::Vector3d>& xyz, const std::vector<int>& region,
+    const std::vector<double>& group_azimuth,
+    std::vector<std::vector<std::pair<int, Eigen::Vector2d>>>* visible,
+    std::vector<int>* link_pair) {
+  for (int g = 0; g + 1 < o.camera_groups; ++g) {
+    const double bisector = 0.5 * (group_azimuth[g] + group_azimuth[g + 1]);
+    std::vector<std::pair<double, int>> candidates;
+    for (int j = 0; j < o.points; ++j) {
+      if ((*link_pair)[j] >= 0 || (region[j] != g && region[j] != g + 1)) continue;
+      candidates.emplace_back(AngleDistance(std::atan2(xyz[j].y(), xyz[j].x()), bisector), j);
+    }
+    std::sort(candidates.begin(), candidates.end());
+    int found = 0;
+    for (const auto& [distance, j] : candidates) {
+      if (found == o.group_link_points) break;
+      std::vector<std::pair<int, Eigen::Vector2d>> both;
+      int in_g = 0, in_next = 0;
+      for (int c = 0; c < o.cameras; ++c) {
+        const int cg = CameraGroup(o, c);
+        if (cg != g && cg != g + 1) continue;
+        if (auto uv = Image(cameras[c], xyz[j])) {
+          both.emplace_back(c, *uv);
+          (cg == g ? in_g : in_next) += 1;
+        }
+      }
+      if (in_g < 2 || in_next < 2) continue;
+      (*visible)[j] = std::move(both);
+      (*link_pair)[j] = g;
+      ++found;
+    }
+    if (found < o.group_link_points) {
+      return Error{"simulation: only " + std::to_string(found) + " targets near camera groups " +
+                   std::to_string(g) + " and " + std::to_string(g + 1) +
+                   " can be seen by two cameras of each; lower group_link_points"};
+    }
+  }
+  return Status::Ok();
+}
+
+// A link target keeps >= 2 rays in each of its two groups.
+[[gnu::noinline]] void KeepLinkRays(const SimOptions& o, int pair,
+                                    const std::vector<std::pair<int, Eigen::Vector2d>>& visible,
+                                    std::vector<char>* kept, Rng* rng) {
+  for (const int g : {pair, pair + 1}) {
+    int in_group = 0;
+    std::vector<int> dropped;
+    for (size_t k = 0; k < visible.size(); ++k) {
+      if (CameraGroup(o, visible[k].first) != g) continue;
+      if ((*kept)[k]) {
+        ++in_group;
+      } else {
+        dropped.push_back(static_cast<int>(k));
+      }
+    }
+    if (in_group >= 2) continue;
+    rng->Shuffle(&dropped);
+    for (size_t d = 0; in_group < 2; ++d, ++in_group) (*kept)[dropped[d]] = 1;
+  }
+}
+
+// Control points all in one group's region, none a link target.
+[[gnu::noinline]] Status ChooseGroupControl(const SimOptions& o,
+                                            const std::vector<Eigen::Vector3d>& xyz,
+                                            const std::vector<int>& region,
+                                            const std::vector<int>& link_pair,
+                                            std::vector<char>* is_control) {
+  std::vector<int> index;
+  std::vector<Eigen::Vector3d> own;
+  for (int j = 0; j < o.points; ++j) {
+    if (region[j] != o.control_group || link_pair[j] >= 0) continue;
+    index.push_back(j);
+    own.push_back(xyz[j]);
+  }
+  if (static_cast<int>(own.size()) < o.control_points) {
+    return Error{"simulation: the region of camera group " + std::to_string(o.control_group) +
+                 " holds " + std::to_string(own.size()) + " targets, fewer than " +
+                 std::to_string(o.control_points) + " control points"};
+  }
+  const std::vector<int> control = SpreadPoints(own, o.control_points);
+  if (!NonCollinear(own, control)) {
+    return Error{"simulation: the control points came out collinear; change the seed"};
+  }
+  for (int k : control) (*is_control)[index[k]] = 1;
+  return Status::Ok();
+}
+
 }  // namespace
 
 Status SimOptions::Validate() const {
@@ -237,6 +373,30 @@ Status SimOptions::Validate() const {
   }
   if (datum == SimDatum::kWeightedControl) {
     if (Status s = positive("control_sigma", control_sigma); !s.ok()) return s;
+  }
+  if (camera_groups < 1 || camera_groups > cameras / 2) {
+    return Invalid("camera_groups must be in 1..cameras / 2 (" + std::to_string(cameras / 2) +
+                   ") (got " + std::to_string(camera_groups) +
+                   "): each group needs at least 2 cameras");
+  }
+  if (camera_groups > 1) {
+    if (group_link_points < 3) {
+      return Invalid("group_link_points must be at least 3 with camera_groups > 1 (got " +
+                     std::to_string(group_link_points) +
+                     "): fewer targets seen by two groups leave the relative position, "
+                     "orientation and scale of the groups free (an under-defined datum)");
+    }
+    if ((camera_groups - 1) * group_link_points > points / 4) {
+      return Invalid("(camera_groups - 1) * group_link_points must be at most points / 4 (" +
+                     std::to_string(points / 4) + ") (got " +
+                     std::to_string((camera_groups - 1) * group_link_points) +
+                     "): the groups would not be weakly linked");
+    }
+  }
+  if (control_group < -1 || control_group >= camera_groups) {
+    return Invalid("control_group must be -1 (the whole field) or a group in 0.." +
+                   std::to_string(camera_groups - 1) + " (got " + std::to_string(control_group) +
+                   ")");
   }
   if (datum == SimDatum::kFixedCameras && (fixed_cameras < 2 || fixed_cameras > cameras)) {
     return Invalid("fixed_cameras must be in 2..cameras (" + std::to_string(cameras) +
@@ -287,9 +447,13 @@ Result<SimulatedNetwork> SimulateNetwork(const SimOptions& o) {
     truth.cameras.push_back(std::move(camera));
   }
 
-  // Targets in the part's volume, each redrawn until two cameras can see it.
+  // Targets in the part's volume, each redrawn until two cameras (of its
+  // region's group) can see it.
   const double half = o.object_size / 2, half_depth = kPartDepthFraction * half;
+  const int n_groups = o.camera_groups;
+  const std::vector<double> group_azimuth = GroupAzimuths(o);
   std::vector<Eigen::Vector3d> xyz(o.points);
+  std::vector<int> region(o.points, 0);
   // visible[j]: (camera, exact uv) of the cameras that can see point j.
   std::vector<std::vector<std::pair<int, Eigen::Vector2d>>> visible(o.points);
   for (int j = 0; j < o.points; ++j) {
@@ -300,11 +464,22 @@ Result<SimulatedNetwork> SimulateNetwork(const SimOptions& o) {
       }
       xyz[j] = Eigen::Vector3d(rng.Uniform(-half, half), rng.Uniform(-half, half),
                                rng.Uniform(-half_depth, half_depth));
+      region[j] = RegionOf(group_azimuth, xyz[j]);
       visible[j].clear();
       for (int c = 0; c < o.cameras; ++c) {
+        if (CameraGroup(o, c) != region[j]) continue;
         if (auto uv = Image(truth.cameras[c], xyz[j])) visible[j].emplace_back(c, *uv);
       }
       if (visible[j].size() >= 2) break;
+    }
+  }
+
+  std::vector<int> link_pair(o.points, -1);  // g: links groups g and g + 1
+  if (n_groups > 1) {
+    if (Status st =
+            ChooseLinkTargets(o, truth.cameras, xyz, region, group_azimuth, &visible, &link_pair);
+        !st.ok()) {
+      return Error{st.message()};
     }
   }
 
@@ -327,6 +502,7 @@ Result<SimulatedNetwork> SimulateNetwork(const SimOptions& o) {
       rng.Shuffle(&dropped);
       for (size_t d = 0; count < 2; ++d, ++count) kept[j][dropped[d]] = 1;
     }
+    if (link_pair[j] >= 0) KeepLinkRays(o, link_pair[j], visible[j], &kept[j], &rng);
     for (size_t k = 0; k < visible[j].size(); ++k) {
       ++seeable[visible[j][k].first];
       if (kept[j][k]) ++per_camera[visible[j][k].first];
@@ -351,12 +527,16 @@ Result<SimulatedNetwork> SimulateNetwork(const SimOptions& o) {
   std::vector<char> is_control(o.points, 0);
   const bool control_datum =
       o.datum == SimDatum::kFixedControl || o.datum == SimDatum::kWeightedControl;
-  if (control_datum) {
+  if (control_datum && (n_groups == 1 || o.control_group < 0)) {
     const std::vector<int> control = SpreadPoints(xyz, o.control_points);
     if (!NonCollinear(xyz, control)) {
       return Error{"simulation: the control points came out collinear; change the seed"};
     }
     for (int j : control) is_control[j] = 1;
+  } else if (control_datum) {
+    if (Status st = ChooseGroupControl(o, xyz, region, link_pair, &is_control); !st.ok()) {
+      return Error{st.message()};
+    }
   }
   const double control_sigma = o.datum == SimDatum::kWeightedControl ? o.control_sigma : 0.0;
   for (int j = 0; j < o.points; ++j) {
@@ -429,7 +609,7 @@ Result<SimulatedNetwork> SimulateNetwork(const SimOptions& o) {
         return Error{"simulation: start errors put target " + std::to_string(point.id) +
                      " behind a camera"};
       }
-      point.xyz = xyz[j] + rng.Normal3(o.start_point_error);
+      point.xyz = xyz[j] + StartError(&rng, o.start_point_error);
       if (InFrontOfAll(net, cameras_of_point[j], point.xyz)) break;
     }
   }
@@ -544,6 +724,9 @@ nlohmann::json SimOptionsToJson(const SimOptions& o) {
           {"gross_error_px", o.gross_error_px},
           {"adjust_intrinsics", o.adjust_intrinsics},
           {"shared_intrinsics", o.shared_intrinsics},
+          {"camera_groups", o.camera_groups},
+          {"group_link_points", o.group_link_points},
+          {"control_group", o.control_group},
           {"seed", o.seed}};
 }
 

@@ -27,6 +27,24 @@
 // observations, with the same cameras, points and observations in the same
 // order.
 //
+// Weakly linked camera groups (camera_groups G > 1): the cameras split into
+// G groups contiguous in azimuth (camera i in group i * G / cameras); each
+// target belongs to the region of the group whose mean camera azimuth is
+// nearest to the target's azimuth about Z, and only that group's cameras
+// see it (a target is redrawn until two of them can). Then, for each pair
+// of consecutive groups g, g + 1 (a chain: the last group is not linked to
+// the first), the group_link_points targets of the two regions nearest in
+// azimuth to the bisector of the two groups' mean azimuths (that two
+// cameras of each group can see) become link targets, seen by the cameras
+// of both groups (>= 2 rays kept in each). Link targets are the only ones
+// that tie the groups together; fewer than 3 per pair would leave the
+// relative position, orientation and scale of the groups free, so the
+// options refuse them. Control points can be confined to one group's
+// region (control_group; the hard case: the datum reaches the other groups
+// only through the link targets); fixed cameras are the first cameras,
+// i.e. in group 0. G = 1 draws the same random numbers as before: the same
+// network for every seed.
+//
 // Randomness: one std::mt19937_64 seeded with `seed`, turned into uniform
 // and normal variates by code of our own (not the std distributions, whose
 // output the standard leaves to the library), so a seed gives the same
@@ -86,6 +104,16 @@ struct SimOptions {
   std::vector<std::string> adjust_intrinsics;
   // All cameras in intrinsics group "g0" with identical intrinsics.
   bool shared_intrinsics = false;
+  // Weakly linked camera groups (see the top of this file): 1..cameras / 2
+  // (>= 2 cameras per group); 1: one group, everything as before.
+  int camera_groups = 1;
+  // Targets seen by the cameras of both of two consecutive groups, per pair
+  // (camera_groups > 1): >= 3, at most a quarter of the points per pair.
+  int group_link_points = 5;
+  // Control datums with camera_groups > 1: -1 control points spread over
+  // the whole field, g in 0..camera_groups-1 all in group g's region (not
+  // link targets).
+  int control_group = -1;
   uint64_t seed = 1;
 
   // Says which option is out of range and what the range is.

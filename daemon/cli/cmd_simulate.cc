@@ -301,6 +301,16 @@ void AddSimulate(CLI::App& app) {
       ->capture_default_str();
   cmd->add_option("--fixed-cameras", o.fixed_cameras, "Fixed cameras (fixed-cameras datum)")
       ->capture_default_str();
+  cmd->add_option("--camera-groups", o.camera_groups,
+                  "Weakly linked camera groups (1..cameras/2): each sees its own region of the "
+                  "field, only link targets are seen across groups")
+      ->capture_default_str();
+  cmd->add_option("--group-link-points", o.group_link_points,
+                  "Targets seen by two consecutive groups, per pair (>= 3; with --camera-groups)")
+      ->capture_default_str();
+  cmd->add_option("--control-group", o.control_group,
+                  "Control points only in this group's region (-1: the whole field)")
+      ->capture_default_str();
   cmd->add_option("--start", args->start,
                   "Start-value preset: exact | warm (0.05 mm, 0.002 deg) | cold (20/50 mm, 2 deg)")
       ->capture_default_str();

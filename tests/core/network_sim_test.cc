@@ -3,9 +3,13 @@
 #include <gtest/gtest.h>
 
 #include <Eigen/Eigenvalues>
+#include <algorithm>
 #include <cmath>
+#include <cstdio>
 #include <numbers>
 #include <set>
+#include <string>
+#include <vector>
 
 #include "core/geometry/rotation.h"
 #include "core/network/validate.h"
@@ -509,6 +513,184 @@ TEST(NetworkSim, ValidateSaysWhatIsOutOfRange) {
   o.control_points = 0;
   o.fixed_cameras = 0;
   EXPECT_TRUE(o.Validate().ok());
+}
+
+// --- Weakly linked camera groups ---------------------------------------------
+
+SimOptions Groups(int cameras, int points, int groups, int link, double visibility = 1.0) {
+  SimOptions o;
+  o.cameras = cameras;
+  o.points = points;
+  o.layout = SimLayout::kRing;
+  o.camera_groups = groups;
+  o.group_link_points = link;
+  o.visibility = visibility;
+  ApplyStartPreset("cold", &o);
+  return o;
+}
+
+int GroupOf(const SimOptions& o, int camera) { return camera * o.camera_groups / o.cameras; }
+
+// Distinct points per camera pair, and per point the set of groups that see it.
+struct Sharing {
+  std::vector<std::vector<int>> pair;  // [a][b]: points seen by both
+  std::vector<std::set<int>> point_groups;
+  std::vector<std::vector<int>> rays_per_group;  // [point][group]
+};
+Sharing Share(const SimOptions& o, const Network& net) {
+  Sharing s;
+  std::vector<std::set<int>> cameras(net.points.size());
+  for (const Observation& obs : net.observations) cameras[obs.point].insert(obs.camera);
+  s.pair.assign(o.cameras, std::vector<int>(o.cameras, 0));
+  s.point_groups.resize(net.points.size());
+  s.rays_per_group.assign(net.points.size(), std::vector<int>(o.camera_groups, 0));
+  for (size_t p = 0; p < net.points.size(); ++p) {
+    for (int a : cameras[p]) {
+      s.point_groups[p].insert(GroupOf(o, a));
+      ++s.rays_per_group[p][GroupOf(o, a)];
+      for (int b : cameras[p]) {
+        if (a != b) ++s.pair[a][b];
+      }
+    }
+  }
+  return s;
+}
+
+TEST(NetworkSim, CameraGroupsAreWeaklyLinked) {
+  for (const SimOptions& o :
+       {Groups(8, 400, 2, 5), Groups(16, 1000, 4, 3, 0.5), Groups(12, 600, 3, 10)}) {
+    SCOPED_TRACE(std::to_string(o.cameras) + " cameras, " + std::to_string(o.camera_groups) +
+                 " groups, visibility " + std::to_string(o.visibility));
+    const SimulatedNetwork sim = Simulate(o);
+    EXPECT_TRUE(ValidateNetwork(sim.network, "sim").ok());
+    const Sharing s = Share(o, sim.network);
+    // Only link points are seen by two groups, exactly group_link_points per
+    // pair of consecutive groups, each with >= 2 rays in both; none by
+    // three groups or by groups that are not consecutive.
+    std::vector<int> links(o.camera_groups, 0);
+    for (size_t p = 0; p < s.point_groups.size(); ++p) {
+      const std::set<int>& g = s.point_groups[p];
+      ASSERT_LE(g.size(), 2u) << "point " << p;
+      if (g.size() < 2) continue;
+      ASSERT_EQ(*g.rbegin() - *g.begin(), 1) << "point " << p << " links groups that are not next";
+      ++links[*g.begin()];
+      for (int k : g) EXPECT_GE(s.rays_per_group[p][k], 2) << "point " << p << " group " << k;
+    }
+    for (int k = 0; k + 1 < o.camera_groups; ++k) EXPECT_EQ(links[k], o.group_link_points);
+    // Camera pairs: within a group they share many points, across groups at
+    // most the link points.
+    int min_within = o.points, max_across = 0;
+    for (int a = 0; a < o.cameras; ++a) {
+      for (int b = a + 1; b < o.cameras; ++b) {
+        if (GroupOf(o, a) == GroupOf(o, b)) {
+          min_within = std::min(min_within, s.pair[a][b]);
+        } else {
+          max_across = std::max(max_across, s.pair[a][b]);
+        }
+      }
+    }
+    std::printf("camera pairs share >= %d points within a group, <= %d across groups\n", min_within,
+                max_across);
+    EXPECT_LE(max_across, o.group_link_points);
+    EXPECT_GE(min_within, 5 * o.group_link_points);
+    EXPECT_EQ(SimOptionsToJson(o).at("camera_groups"), o.camera_groups);
+    EXPECT_EQ(sim.network.meta.at("options").at("group_link_points"), o.group_link_points);
+  }
+}
+
+TEST(NetworkSim, ControlCanBeInOneGroupOnly) {
+  SimOptions o = Groups(8, 400, 2, 5);
+  o.datum = SimDatum::kFixedControl;
+  o.control_group = 1;
+  const SimulatedNetwork sim = Simulate(o);
+  const Sharing s = Share(o, sim.network);
+  int control = 0;
+  for (size_t p = 0; p < sim.network.points.size(); ++p) {
+    if (!sim.network.points[p].is_control) continue;
+    ++control;
+    EXPECT_EQ(s.point_groups[p], std::set<int>{1}) << "control point " << p;
+  }
+  EXPECT_EQ(control, o.control_points);
+  EXPECT_TRUE(ValidateNetwork(sim.network, "sim").ok());
+}
+
+TEST(NetworkSim, CameraGroupOptionsAreValidated) {
+  const auto message_of = [](const SimOptions& o) {
+    const Status status = o.Validate();
+    EXPECT_FALSE(status.ok());
+    return status.ok() ? std::string() : status.message();
+  };
+  SimOptions o = Groups(8, 400, 5, 5);
+  EXPECT_NE(message_of(o).find("camera_groups must be in 1..cameras / 2 (4) (got 5)"),
+            std::string::npos)
+      << message_of(o);
+  o = Groups(8, 400, 2, 2);
+  EXPECT_NE(message_of(o).find("group_link_points must be at least 3 with camera_groups > 1 "
+                               "(got 2): fewer targets seen by two groups leave the relative "
+                               "position, orientation and scale of the groups free"),
+            std::string::npos)
+      << message_of(o);
+  o = Groups(8, 100, 2, 30);
+  EXPECT_NE(message_of(o).find("at most points / 4 (25)"), std::string::npos) << message_of(o);
+  o = Groups(8, 400, 2, 5);
+  o.control_group = 2;
+  EXPECT_NE(message_of(o).find("control_group must be -1 (the whole field) or a group in 0..1"),
+            std::string::npos)
+      << message_of(o);
+  o.camera_groups = 1;  // link points ignored, control_group 0..0
+  o.control_group = 0;
+  o.group_link_points = 0;
+  EXPECT_TRUE(o.Validate().ok());
+}
+
+// The validator refuses a network whose groups share fewer than 3 points
+// (what the simulator does not generate): one of the 3 link points dropped
+// from the second group's view leaves the rotation about the line through
+// the other two free.
+TEST(NetworkSim, UnderLinkedGroupsAreRefusedByTheValidator) {
+  for (SimDatum datum : {SimDatum::kFree, SimDatum::kFixedControl, SimDatum::kFixedCameras}) {
+    SimOptions o = Groups(8, 400, 2, 3);
+    o.datum = datum;
+    o.control_group = datum == SimDatum::kFixedControl ? 0 : -1;
+    const SimulatedNetwork sim = Simulate(o);
+    ASSERT_TRUE(ValidateNetwork(sim.network, "sim").ok());
+    const Sharing s = Share(o, sim.network);
+    for (int keep : {2, 1}) {
+      SCOPED_TRACE(std::string(DatumName(datum)) + ", " + std::to_string(keep) + " link points");
+      Network net = sim.network;
+      int dropped = 0;
+      std::vector<int> drop;
+      for (size_t p = 0; p < s.point_groups.size(); ++p) {
+        if (s.point_groups[p].size() == 2 && static_cast<int>(drop.size()) < 3 - keep) {
+          drop.push_back(static_cast<int>(p));
+        }
+      }
+      std::vector<Observation> kept;
+      for (const Observation& obs : net.observations) {
+        const bool gone = std::find(drop.begin(), drop.end(), obs.point) != drop.end() &&
+                          GroupOf(o, obs.camera) == 1;
+        dropped += gone ? 1 : 0;
+        if (!gone) kept.push_back(obs);
+      }
+      ASSERT_GT(dropped, 0);
+      net.observations = kept;
+      const Status status = ValidateNetwork(net, "groups.json");
+      ASSERT_FALSE(status.ok());
+      const std::string& m = status.message();
+      std::printf("%s\n", m.c_str());
+      EXPECT_NE(m.find("groups.json: datum: under-defined: cameras "), std::string::npos) << m;
+      EXPECT_NE(m.find("are tied to the other cameras by " + std::to_string(keep) + " point"),
+                std::string::npos)
+          << m;
+      EXPECT_NE(m.find(keep == 2 ? "rotation about the axis" : "rotation about any axis through"),
+                std::string::npos)
+          << m;
+      if (keep == 1) EXPECT_NE(m.find("the scale is free"), std::string::npos) << m;
+      EXPECT_NE(m.find("add points seen from cameras of both sides (at least 3, not on one line)"),
+                std::string::npos)
+          << m;
+    }
+  }
 }
 
 TEST(NetworkSim, NamesRoundTrip) {
