@@ -43,6 +43,14 @@ struct AdjustmentOptions {
   // The similarity correction holds weighted control points where they are
   // and moves the rest of the network (true), or moves them too (false).
   bool similarity_holds_control = true;
+  // Accelerated method: when the cameras fall into weakly linked groups
+  // (found once by Prepare: cameras joined where they share >= 20 % of the
+  // smaller one's points), one similarity correction per group, all solved
+  // together (7 unknowns per group), instead of one for the whole network.
+  // The relative similarity of groups that only a few points tie together
+  // is a slow mode of the alternation that one common similarity cannot
+  // remove. Same fixed point. One group: the global correction as before.
+  bool similarity_per_camera_group = true;
   // Accelerated method, start far from the solution (phi above 100 per
   // scalar observation, i.e. residuals ~10 sigma and more) in a network
   // without interior unknowns: the first sweep is a resection from the

@@ -220,6 +220,8 @@ Status SeparateAdjuster::Prepare(const Network& network) {
   group_eliminated_.assign(n_cameras_, 0);
   for (int j = 0; j < n_cameras_; ++j) camera_moves_[j] = camera_blocks_[j].pose_adjusted ? 1 : 0;
 
+  FindLinkGroups(network);
+
   // Packed layout, camera state.
   packed_.Build(network, point_adjusted_mask_);
   packed_.SetSimilarityMask(similarity_mask_);
@@ -529,6 +531,9 @@ void SeparateAdjuster::CameraNormals(const Network& network, int j, bool pose,
 // --- Similarity correction ---------------------------------------------------
 
 bool SeparateAdjuster::SimilarityCorrection(const Network& network, SweepFigures* figures) {
+  if (link_groups_ > 1 && options_.similarity_per_camera_group) {
+    return GroupSimilarityCorrection(network, figures);
+  }
   if (free_network_) return false;
   // Centre of the similarity: the centroid of the points, for conditioning.
   const Eigen::Vector3d centre = packed_.PointSum() / std::max(n_points_, 1);
@@ -606,6 +611,293 @@ bool SeparateAdjuster::SimilarityCorrection(const Network& network, SweepFigures
   return true;
 }
 
+// Weakly linked groups: cameras joined where they share at least this
+// fraction of the smaller one's distinct points (and >= 3). Partial
+// visibility 0.3-0.5 in one cell shares 30-50 %; a handful of link points
+// between groups of hundreds, 1-5 %.
+constexpr double kStrongLinkFraction = 0.2;
+constexpr int kMaxLinkGroups = 16;
+
+void SeparateAdjuster::FindLinkGroups(const Network& network) {
+  link_groups_ = 1;
+  link_obs_.clear();
+  link_dim_ = 0;
+  camera_link_group_.assign(n_cameras_, -1);
+  point_link_group_.assign(n_points_, 0);
+  std::vector<std::vector<int>> cameras_of_point(n_points_);
+  for (const Observation& o : network.observations) cameras_of_point[o.point].push_back(o.camera);
+  std::vector<int> seen(n_cameras_, 0), shared(static_cast<size_t>(n_cameras_) * n_cameras_, 0);
+  for (std::vector<int>& cams : cameras_of_point) {
+    std::sort(cams.begin(), cams.end());
+    cams.erase(std::unique(cams.begin(), cams.end()), cams.end());
+    for (size_t a = 0; a < cams.size(); ++a) {
+      ++seen[cams[a]];
+      for (size_t b = a + 1; b < cams.size(); ++b) ++shared[cams[a] * n_cameras_ + cams[b]];
+    }
+  }
+  std::vector<int> parent(n_cameras_);
+  for (int j = 0; j < n_cameras_; ++j) parent[j] = j;
+  const auto find = [&](int x) {
+    while (parent[x] != x) x = parent[x] = parent[parent[x]];
+    return x;
+  };
+  for (int a = 0; a < n_cameras_; ++a) {
+    for (int b = a + 1; b < n_cameras_; ++b) {
+      const int n = shared[a * n_cameras_ + b];
+      if (n >= 3 && n >= kStrongLinkFraction * std::min(seen[a], seen[b]))
+        parent[find(a)] = find(b);
+    }
+  }
+  // A camera alone is not a group (a camera that sees a few points, or only
+  // the link): it joins the camera it shares most points with.
+  std::vector<int> size(n_cameras_, 0);
+  for (int j = 0; j < n_cameras_; ++j) ++size[find(j)];
+  for (int a = 0; a < n_cameras_; ++a) {
+    if (seen[a] == 0 || size[find(a)] > 1) continue;
+    int best = -1, best_shared = 0;
+    for (int b = 0; b < n_cameras_; ++b) {
+      const int n = shared[std::min(a, b) * n_cameras_ + std::max(a, b)];
+      if (b != a && n > best_shared) best = b, best_shared = n;
+    }
+    if (best >= 0) parent[find(a)] = find(best);
+  }
+  std::vector<int> label(n_cameras_, -1), label_of_root(n_cameras_, -1);
+  int groups = 0;
+  for (int j = 0; j < n_cameras_; ++j) {
+    if (seen[j] == 0) continue;
+    int& l = label_of_root[find(j)];
+    if (l < 0) l = groups++;
+    label[j] = l;
+  }
+  if (groups < 2 || groups > kMaxLinkGroups) return;
+  link_groups_ = groups;
+
+  for (int j = 0; j < n_cameras_; ++j) {
+    camera_link_group_[j] = camera_blocks_[j].pose_adjusted ? label[j] : -1;
+  }
+  std::vector<int> rays(groups);
+  for (int i = 0; i < n_points_; ++i) {
+    std::fill(rays.begin(), rays.end(), 0);
+    for (int c : cameras_of_point[i]) ++rays[label[c]];
+    point_link_group_[i] =
+        static_cast<int>(std::max_element(rays.begin(), rays.end()) - rays.begin());
+  }
+  for (int k = 0; k < n_observations_; ++k) {
+    const Observation& o = network.observations[k];
+    const int cg = camera_link_group_[o.camera];
+    const unsigned mask = similarity_mask_[o.point];
+    const bool changes = cg >= 0 ? (mask != 7u || point_link_group_[o.point] != cg) : mask != 0u;
+    if (changes) link_obs_.push_back(k);
+  }
+  link_dim_ = 7 * (groups - (free_network_ ? 1 : 0));
+  link_n_.setZero(link_dim_, link_dim_);
+  link_b_.setZero(link_dim_);
+  link_s_.setZero(link_dim_);
+  link_d_.setZero(link_dim_);
+  // Sized here by a first factorisation (Solve then allocates nothing);
+  // not by assigning LDLT(size), which copies its uninitialised info field
+  // (UBSan).
+  link_ldlt_.compute(Eigen::MatrixXd::Identity(link_dim_, link_dim_));
+  link_eig_.compute(Eigen::MatrixXd::Identity(link_dim_, link_dim_));
+  link_centre_.assign(groups, Eigen::Vector3d::Zero());
+  link_count_.assign(groups, 0);
+  link_xyz_backup_.assign(n_points_, Eigen::Vector3d::Zero());
+  link_pose_backup_.assign(n_cameras_, Rigid3{});
+}
+
+bool SeparateAdjuster::GroupSimilarityCorrection(const Network& network, SweepFigures* figures) {
+  const int groups = link_groups_;
+  // Column of group g's (dT, dw, dlambda) in the system; -1: does not move
+  // (a fixed camera) or held (group 0 of a free network).
+  const auto column = [&](int g) {
+    if (g < 0) return -1;
+    if (free_network_) return g == 0 ? -1 : 7 * (g - 1);
+    return 7 * g;
+  };
+  // Centre of each group's similarity: the centroid of its moving points.
+  for (int g = 0; g < groups; ++g) {
+    link_centre_[g].setZero();
+    link_count_[g] = 0;
+  }
+  for (int i = 0; i < n_points_; ++i) {
+    if (similarity_mask_[i] == 0) continue;
+    link_centre_[point_link_group_[i]] += packed_.PointXyz(i);
+    ++link_count_[point_link_group_[i]];
+  }
+  for (int g = 0; g < groups; ++g) link_centre_[g] /= std::max(link_count_[g], 1);
+  const auto h = [&](int g, const Eigen::Vector3d& x) {
+    const Eigen::Vector3d d = x - link_centre_[g];
+    Matrix67 m;
+    m.leftCols<3>().setIdentity();
+    m.block<3, 3>(0, 3) = -Skew(d);
+    m.col(6) = d;
+    return m;
+  };
+  link_n_.setZero();
+  link_b_.setZero();
+  using Matrix27 = Eigen::Matrix<double, 2, 7>;
+  for (const int o : link_obs_) {
+    const Observation& obs = network.observations[o];
+    if (!solution_.observations[o].used || packed_.PointFlagged(obs.point)) continue;
+    Eigen::Vector3d xc;
+    Eigen::Vector2d r;
+    Eigen::Matrix<double, 2, 3> dp;
+    if (!Residual(network, o, &xc, &r, &dp, nullptr)) continue;
+    const Eigen::Matrix<double, 2, 3> a = dp * pose_[obs.camera].rotation;  // d r / d X_world
+    const Eigen::Vector3d x = packed_.PointXyz(obs.point);
+    const unsigned mask = similarity_mask_[obs.point];
+    const int cg = camera_link_group_[obs.camera], pg = point_link_group_[obs.point];
+    const int ca = column(cg), cb = mask != 0 ? column(pg) : -1;
+    Matrix27 ja = Matrix27::Zero(), jb = Matrix27::Zero();
+    if (ca >= 0) ja.noalias() = -a * h(cg, x);
+    if (cb >= 0) {
+      Matrix67 moving = h(pg, x);
+      for (int q = 0; q < 3; ++q) {
+        if (!(mask & (1u << q))) moving.row(q).setZero();
+      }
+      jb.noalias() = a * moving;
+    }
+    if (ca >= 0 && ca == cb) {
+      ja += jb;
+      jb.setZero();
+    }
+    const Eigen::Vector2d w = weight_[o];
+    if (ca >= 0) {
+      link_n_.block<7, 7>(ca, ca).noalias() += ja.transpose() * w.asDiagonal() * ja;
+      link_b_.segment<7>(ca).noalias() += ja.transpose() * w.cwiseProduct(r);
+    }
+    if (cb >= 0 && cb != ca) {
+      link_n_.block<7, 7>(cb, cb).noalias() += jb.transpose() * w.asDiagonal() * jb;
+      link_b_.segment<7>(cb).noalias() += jb.transpose() * w.cwiseProduct(r);
+      if (ca >= 0) {
+        const Matrix7 nab = ja.transpose() * w.asDiagonal() * jb;
+        link_n_.block<7, 7>(ca, cb) += nab;
+        link_n_.block<7, 7>(cb, ca) += nab.transpose();
+      }
+    }
+  }
+  for (const int i : moving_control_points_) {
+    const int cb = column(point_link_group_[i]);
+    if (cb < 0) continue;
+    const Point& point = network.points[i];
+    const Eigen::Vector3d xyz = packed_.PointXyz(i);
+    const Matrix67 moving = h(point_link_group_[i], xyz);
+    for (int q = 0; q < 3; ++q) {
+      if (point.control.IsFixed(q) || !(similarity_mask_[i] & (1u << q))) continue;
+      const double w = 1.0 / (point.control.sigma[q] * point.control.sigma[q]);
+      link_n_.block<7, 7>(cb, cb).noalias() += w * moving.row(q).transpose() * moving.row(q);
+      link_b_.segment<7>(cb).noalias() +=
+          w * (xyz[q] - point.control.xyz[q]) * moving.row(q).transpose();
+    }
+  }
+  // Jacobi-scaled, as the global correction: the pivoted LDL^T, the
+  // pseudo-inverse when it says the system is near singular.
+  for (int q = 0; q < link_dim_; ++q) {
+    const double nqq = link_n_(q, q);
+    link_d_[q] = nqq > 0 ? 1.0 / std::sqrt(nqq) : 0.0;
+  }
+  if (!(link_d_.maxCoeff() > 0)) return false;
+  for (int c = 0; c < link_dim_; ++c) {
+    for (int r = 0; r < link_dim_; ++r) link_n_(r, c) *= link_d_[r] * link_d_[c];
+  }
+  link_b_.array() *= link_d_.array();
+  link_ldlt_.compute(link_n_);
+  const auto pivots = link_ldlt_.vectorD();
+  if (link_ldlt_.info() == Eigen::Success && pivots.minCoeff() > 1e-8 * pivots.maxCoeff()) {
+    link_s_ = link_ldlt_.solve(link_b_);
+  } else {
+    link_eig_.compute(link_n_);
+    const double cutoff = 1e-10 * link_eig_.eigenvalues().maxCoeff();
+    link_s_.noalias() = link_eig_.eigenvectors().transpose() * link_b_;
+    for (int q = 0; q < link_dim_; ++q) {
+      const double lambda = link_eig_.eigenvalues()[q];
+      link_s_[q] = lambda > cutoff ? link_s_[q] / lambda : 0.0;
+    }
+    link_b_.noalias() = link_eig_.eigenvectors() * link_s_;
+    link_s_ = link_b_;
+  }
+  link_s_.array() *= -link_d_.array();
+  if (!link_s_.allFinite()) return false;
+
+  // Far from the solution the linearisation can be poor (a cold start with
+  // the datum in one group, 3 link points: the full step raised phi and the
+  // solve stalled). Only the link observations and the control priors
+  // change under the group similarities, so their phi decides, exactly and
+  // cheaply: the step is halved until it does not rise (and puts no point
+  // behind a camera), at most 4 times, else nothing moves.
+  std::array<Similarity3, kMaxLinkGroups> sim;
+  const auto apply = [&](double step) {
+    for (int g = 0; g < groups; ++g) {
+      const int c = column(g);
+      if (c < 0) continue;
+      const Vector7 s = step * link_s_.segment<7>(c);
+      sim[g].scale = 1.0 + s[6];
+      sim[g].rotation = RotationFromCorrection(s.segment<3>(3));
+      sim[g].translation =
+          link_centre_[g] + s.head<3>() - sim[g].scale * (sim[g].rotation * link_centre_[g]);
+    }
+    double change = 0;
+    for (int i = 0; i < n_points_; ++i) {
+      const unsigned mask = similarity_mask_[i];
+      const int g = point_link_group_[i];
+      if (mask == 0 || column(g) < 0) continue;
+      const Eigen::Vector3d x = link_xyz_backup_[i];
+      const Eigen::Vector3d moved = sim[g] * x;
+      for (int q = 0; q < 3; ++q) {
+        if (!(mask & (1u << q))) continue;
+        packed_.SetPointCoordinate(i, q, moved[q]);
+        change = std::max(change, std::abs(moved[q] - x[q]));
+      }
+    }
+    for (int j = 0; j < n_cameras_; ++j) {
+      const int g = camera_link_group_[j];
+      if (g < 0 || column(g) < 0) continue;
+      pose_[j] = TransformCamFromWorld(link_pose_backup_[j], sim[g]);
+      RefreshCamera(j);
+    }
+    return change;
+  };
+  for (int i = 0; i < n_points_; ++i) link_xyz_backup_[i] = packed_.PointXyz(i);
+  for (int j = 0; j < n_cameras_; ++j) link_pose_backup_[j] = pose_[j];
+  const LinkPhi before = ComputeLinkPhi(network);
+  double step = 1.0;
+  for (int attempt = 0; attempt < 5; ++attempt, step *= 0.5) {
+    const double change = apply(step);
+    const LinkPhi after = ComputeLinkPhi(network);
+    if (after.behind <= before.behind && after.phi <= before.phi) {
+      figures->max_correction = std::max(figures->max_correction, change);
+      return true;
+    }
+  }
+  apply(0.0);  // back where it was
+  return false;
+}
+
+SeparateAdjuster::LinkPhi SeparateAdjuster::ComputeLinkPhi(const Network& network) const {
+  LinkPhi out;
+  for (const int o : link_obs_) {
+    const Observation& obs = network.observations[o];
+    if (!solution_.observations[o].used || packed_.PointFlagged(obs.point)) continue;
+    Eigen::Vector3d xc;
+    Eigen::Vector2d r;
+    if (!Residual(network, o, &xc, &r, nullptr, nullptr)) {
+      ++out.behind;
+      continue;
+    }
+    out.phi += r.dot(weight_[o].cwiseProduct(r));
+  }
+  for (const int i : moving_control_points_) {
+    const Point& point = network.points[i];
+    const Eigen::Vector3d xyz = packed_.PointXyz(i);
+    for (int q = 0; q < 3; ++q) {
+      if (point.control.IsFixed(q)) continue;
+      const double d = (xyz[q] - point.control.xyz[q]) / point.control.sigma[q];
+      out.phi += d * d;
+    }
+  }
+  return out;
+}
+
 // --- Anderson acceleration ---------------------------------------------------
 
 void SeparateAdjuster::PackState(Eigen::VectorXd* x) const {
@@ -666,11 +958,11 @@ bool SeparateAdjuster::AndersonExtrapolate(const Eigen::VectorXd& x, const Eigen
   const int m = history_ - 1;
   if (m < 1) return false;
 
+  const auto col = [&](int age) { return (newest - age + slots) % slots; };
   // The least-squares system of the differences of consecutive entries,
   // newest first, scaled by the metric, in one pass (sweep_kernel.h).
   Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, 0, 16, 16> gram(m, m);
   Eigen::Matrix<double, Eigen::Dynamic, 1, 0, 16, 1> rhs(m);
-  const auto col = [&](int age) { return (newest - age + slots) % slots; };
   std::array<const double*, 17> f;
   for (int q = 0; q <= m; ++q) f[q] = f_hist_.col(col(q)).data();
   sweep::AndersonSystem(f.data(), m, metric_.data(), state_size_, gram.data(), gram.outerStride(),

@@ -49,6 +49,21 @@
 //      under S, so its 7x7 normal system involves only the observations that
 //      touch the datum (fixed control coordinates, fixed cameras, weighted
 //      control misclosures): a Helmert fit onto the control, linearised.
+//      With weakly linked camera groups (Prepare: cameras joined where two
+//      share >= 20 % of the smaller one's points, union-find, a camera left
+//      alone joined to the one it shares most with; 2..16 groups), one
+//      similarity S_g per group instead: S_g moves the group's
+//      adjustable cameras and the points most of whose rays are the group's.
+//      An observation of camera c (group a) of point p (group b) changes by
+//      A_cp (M_p H_b(X_p) s_b - H_a(X_p) s_a) (A_cp = d r / d X_world, M_p
+//      the coordinates of p that move, s_-1 = 0 for a fixed camera), so only
+//      the observations between groups and those that touch the datum enter
+//      the 7G x 7G system (with the weighted-control terms); it is solved
+//      at once, every group's similarity relative to the datum and to the
+//      others. A free network holds group 0 (the 7 common freedoms). The
+//      relative similarity of groups that share a few points is the slow
+//      mode of the alternation there (2 x 4 cameras x 100 points, 5 link
+//      points: bench/README.md).
 //   b. Anderson acceleration (type II, depth m) of the map
 //      x -> similarity(sweep(x)): the next iterate is the combination of the
 //      last m+1 mapped states that minimises the linearised fixed-point
@@ -117,7 +132,9 @@
 // Single-threaded; an adjuster must not be shared between threads.
 #pragma once
 
+#include <Eigen/Cholesky>
 #include <Eigen/Core>
+#include <Eigen/Eigenvalues>
 #include <array>
 #include <cstdint>
 #include <span>
@@ -168,6 +185,10 @@ class SeparateAdjuster {
   // accelerated one carries it along with the whole network's moves (the
   // similarity correction, Anderson's combination).
   const Solution& Solve(Network* network, std::span<const uint8_t> active);
+
+  // Weakly linked camera groups that Prepare found (1: one group, the
+  // global similarity correction).
+  int camera_link_groups() const { return link_groups_; }
 
  private:
   struct CameraBlock {
@@ -220,6 +241,17 @@ class SeparateAdjuster {
   // The accelerated method's similarity correction; returns false when the
   // datum is free (nothing to correct).
   bool SimilarityCorrection(const Network& network, SweepFigures* figures);
+  // The same with one similarity per weakly linked camera group.
+  bool GroupSimilarityCorrection(const Network& network, SweepFigures* figures);
+  // Finds the weakly linked camera groups of `network` (Prepare).
+  void FindLinkGroups(const Network& network);
+  // phi of the observations in link_obs_ and of the moving control priors
+  // at the current state; observations behind their camera counted apart.
+  struct LinkPhi {
+    double phi = 0;
+    int behind = 0;
+  };
+  LinkPhi ComputeLinkPhi(const Network& network) const;
   void RunIterations(const Network& network);
   // Accelerated method, at the start of a solve (after its first pass):
   // whether to begin with a resection from the starting points
@@ -275,6 +307,20 @@ class SeparateAdjuster {
       group_ainv_c_;
   std::vector<unsigned char> group_eliminated_;
   std::vector<int> moving_control_points_;
+  // Weakly linked camera groups (GroupSimilarityCorrection), from Prepare.
+  int link_groups_ = 1;                 // 1: the global similarity correction
+  std::vector<int> camera_link_group_;  // per camera; -1: fixed (does not move)
+  std::vector<int> point_link_group_;   // per point: the group of most of its rays
+  std::vector<int> link_obs_;           // observations a group similarity changes
+  int link_dim_ = 0;                    // unknowns: 7 per group (less group 0 when free)
+  Eigen::MatrixXd link_n_;
+  Eigen::VectorXd link_b_, link_s_, link_d_;
+  Eigen::LDLT<Eigen::MatrixXd> link_ldlt_;
+  Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd> link_eig_;
+  std::vector<Eigen::Vector3d> link_centre_;
+  std::vector<int> link_count_;
+  std::vector<Eigen::Vector3d> link_xyz_backup_;  // the state before the correction
+  std::vector<Rigid3> link_pose_backup_;
 
   // Packed state of a solve.
   sweep::PackedNetwork packed_;

@@ -100,6 +100,36 @@ std::vector<Case> Cases() {
     o.adjust_intrinsics = {"fx", "fy", "cx", "cy", "k1"};
     cases.push_back({"4cam_opencv_group_selfcal", o, false});
   }
+  // Weakly linked camera groups (SimOptions::camera_groups): the groups see
+  // their own regions, a few link points tie them. The plain alternation
+  // crawls there (the groups' relative similarity is its slowest mode: not
+  // within 5000 sweeps in convergence_benchmark), so it is skipped.
+  {
+    SimOptions o = Base(8, 200, L::kRing, M::kOpenCv, D::kFree, 21);
+    o.camera_groups = 2;
+    o.group_link_points = 3;
+    cases.push_back({"8cam_2groups_link3_free", o, false});
+  }
+  {
+    SimOptions o = Base(8, 200, L::kRing, M::kOpenCv, D::kFixedControl, 22);
+    o.camera_groups = 2;
+    o.group_link_points = 5;
+    o.control_group = 0;
+    cases.push_back({"8cam_2groups_link5_control_in_one", o, false});
+  }
+  {
+    SimOptions o = Base(12, 300, L::kRing, M::kPhotogrammetric, D::kWeightedControl, 23);
+    o.camera_groups = 3;
+    o.group_link_points = 4;
+    o.control_group = 2;
+    cases.push_back({"12cam_3groups_weighted_in_one", o, false});
+  }
+  {
+    SimOptions o = Base(16, 400, L::kRing, M::kOpenCv, D::kFixedCameras, 24);
+    o.camera_groups = 4;
+    o.group_link_points = 3;
+    cases.push_back({"16cam_4groups_fixedcams", o, false});
+  }
   return cases;
 }
 
@@ -184,6 +214,55 @@ TEST_P(MethodsAgree, SamePhiResidualsAndShape) {
 
 INSTANTIATE_TEST_SUITE_P(Networks, MethodsAgree, ::testing::ValuesIn(Cases()),
                          [](const auto& info) { return info.param.name; });
+
+// Weakly linked camera groups: Prepare finds them (and none in the networks
+// above without them), and one similarity correction per group reaches
+// 1e-6 of the bundle's phi in fewer sweeps than the one global correction
+// (AdjustmentOptions::similarity_per_camera_group), both ending at it.
+TEST(SeparateAdjusterCameraGroups, FoundAndFasterThanOneSimilarity) {
+  for (const Case& c : Cases()) {
+    SeparateAdjuster adjuster;
+    Network net = SimulateNetwork(c.options).value().network;
+    ASSERT_TRUE(adjuster.Prepare(net).ok());
+    EXPECT_EQ(adjuster.camera_link_groups(), c.options.camera_groups) << c.name;
+  }
+  for (SimDatum datum : {SimDatum::kFree, SimDatum::kFixedControl}) {
+    SimOptions o;
+    o.cameras = 8;
+    o.points = 400;
+    o.layout = SimLayout::kRing;
+    o.datum = datum;
+    o.camera_groups = 2;
+    o.group_link_points = 5;
+    o.control_group = 0;
+    ApplyStartPreset("warm", &o);
+    auto sim = SimulateNetwork(o);
+    ASSERT_TRUE(sim.ok());
+    const double phi_opt = SolveWith(sim->network, Method::kBundle).solution.summary.phi;
+    int sweeps[2] = {-1, -1};
+    for (int per_group = 0; per_group < 2; ++per_group) {
+      Network net = sim->network;
+      AdjustmentOptions options;
+      options.method = Method::kAccelerated;
+      options.max_iterations = 1000;
+      options.phi_tolerance = 0;
+      options.similarity_per_camera_group = per_group == 1;
+      auto solution = Adjust(&net, options);
+      ASSERT_TRUE(solution.ok());
+      // The one global similarity still crawls at the cap (gap ~4e-8 after
+      // 1000 sweeps here): only the per-group correction must end at it.
+      if (per_group == 1) EXPECT_LE(std::abs(solution->summary.phi - phi_opt) / phi_opt, 1e-9);
+      const auto& h = solution->summary.history;
+      for (size_t k = 0; k < h.size() && sweeps[per_group] < 0; ++k) {
+        if ((h[k].phi - phi_opt) / phi_opt <= 1e-6) sweeps[per_group] = static_cast<int>(k) + 1;
+      }
+    }
+    std::printf("%s: sweeps to 1e-6 per group %d, one similarity %d\n",
+                std::string(DatumName(datum)).c_str(), sweeps[1], sweeps[0]);
+    EXPECT_GT(sweeps[1], 0);
+    EXPECT_TRUE(sweeps[0] < 0 || sweeps[1] < sweeps[0]);
+  }
+}
 
 // AdjustmentOptions::resection_first_from_far_start: the accelerated method
 // starts with a resection only far from the solution and only when the

@@ -69,6 +69,41 @@ TEST(SeparateAdjuster, WarmSolvesAllocateNothing) {
   }
 }
 
+// The similarity correction per weakly linked camera group, with and
+// without control (its step halving included) allocates nothing either.
+TEST(SeparateAdjuster, WarmSolvesWithCameraGroupsAllocateNothing) {
+  for (SimDatum datum : {SimDatum::kFree, SimDatum::kWeightedControl}) {
+    SimOptions o;
+    o.cameras = 8;
+    o.points = 200;
+    o.layout = SimLayout::kRing;
+    o.datum = datum;
+    o.camera_groups = 2;
+    o.group_link_points = 4;
+    o.control_group = 0;
+    ApplyStartPreset("warm", &o);
+    const SimulatedNetwork sim = SimulateNetwork(o).value();
+    AdjustmentOptions options;
+    options.method = Method::kAccelerated;
+    options.similarity_holds_control = false;  // the control priors enter too
+    SeparateAdjuster adjuster(options);
+    Network net = sim.network;
+    ASSERT_TRUE(adjuster.Prepare(net).ok());
+    ASSERT_EQ(adjuster.camera_link_groups(), 2);
+    adjuster.Solve(&net);
+    for (int frame = 0; frame < 5; ++frame) {
+      for (size_t k = 0; k < net.observations.size(); ++k) {
+        net.observations[k].uv =
+            sim.network.observations[k].uv + Eigen::Vector2d(0.01 * frame, -0.02 * frame);
+      }
+      test_support::AllocationScope allocations;
+      const Solution& s = adjuster.Solve(&net);
+      EXPECT_EQ(allocations.count(), 0) << DatumName(datum) << " frame " << frame;
+      EXPECT_TRUE(s.summary.converged);
+    }
+  }
+}
+
 TEST(SeparateAdjuster, IterationBudgetEndsUnconverged) {
   const SimulatedNetwork sim = Make(4, 100, SimDatum::kFixedControl, "cold");
   Network net = sim.network;
