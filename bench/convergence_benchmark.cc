@@ -14,6 +14,10 @@
 //                      reached). Run in chunks of 250 sweeps: the plain
 //                      sweep has no state besides the network, so chunking
 //                      gives the same iterates as one long solve.
+//   global_similarity_sweeps  weakly linked camera groups (/g<G>link<L>):
+//                      sweeps_to_1e-6 with AdjustmentOptions::
+//                      similarity_per_camera_group off, i.e. the one global
+//                      similarity correction (the method before it)
 //   accel_final_gap    (phi_final - phi_opt) / phi_opt of the accelerated
 //                      solve after 500 sweeps (or when phi stopped moving):
 //                      a negative value means the bundle's phi was not
@@ -105,6 +109,11 @@ struct CaseKey {
   int points = 100;
   double visibility = 1.0;
   Calibration calibration = Calibration::kNone;
+  // Weakly linked camera groups (SimOptions camera_groups,
+  // group_link_points, control_group); 1: none.
+  int camera_groups = 1;
+  int link_points = 0;
+  int control_group = -1;
   auto operator<=>(const CaseKey&) const = default;
 };
 
@@ -115,6 +124,10 @@ std::string CaseName(const CaseKey& key) {
     char v[32];
     std::snprintf(v, sizeof v, "/vis%g", key.visibility);
     name += v;
+  }
+  if (key.camera_groups > 1) {
+    name += "/g" + std::to_string(key.camera_groups) + "link" + std::to_string(key.link_points);
+    if (key.control_group >= 0) name += "/ctl-g" + std::to_string(key.control_group);
   }
   if (key.calibration == Calibration::kSelf) name += "/selfcal";
   if (key.calibration == Calibration::kGroup) name += "/group-selfcal";
@@ -128,6 +141,11 @@ SimOptions MakeSimOptions(const CaseKey& key, const char* preset) {
   o.datum = key.datum;
   o.visibility = key.visibility;
   o.layout = key.cameras <= 4 ? SimLayout::kConvergent : SimLayout::kRing;
+  if (key.camera_groups > 1) {
+    o.camera_groups = key.camera_groups;
+    o.group_link_points = key.link_points;
+    o.control_group = key.control_group;
+  }
   if (key.calibration != Calibration::kNone) {
     o.adjust_intrinsics = {"fx", "fy", "cx", "cy", "k1", "k2"};
     o.shared_intrinsics = key.calibration == Calibration::kGroup;
@@ -282,10 +300,12 @@ AdjustmentOptions SweepOptions(Method method, int max_iterations) {
   return o;
 }
 
-SweepCount CountAccelerated(const Problem& problem) {
+SweepCount CountAccelerated(const Problem& problem, bool per_group = true) {
   Network net = problem.start;
   Solution solution;
-  if (!SeparateAdjust(&net, SweepOptions(Method::kAccelerated, kAcceleratedCap), &solution).ok()) {
+  AdjustmentOptions options = SweepOptions(Method::kAccelerated, kAcceleratedCap);
+  options.similarity_per_camera_group = per_group;
+  if (!SeparateAdjust(&net, options, &solution).ok()) {
     Fail("accelerated: prepare failed");
   }
   return {FirstWithinGap(solution.summary.history, problem.phi_opt, 0), solution.summary.phi};
@@ -312,6 +332,7 @@ struct Row {
   int bundle_iterations = 0;
   int accelerated = 0, plain = 0;
   double accel_final_gap = 0;
+  int global_similarity = 0;  // group rows: per-group similarity off (-2: not a group row)
 };
 std::vector<Row>& Rows() {
   static std::vector<Row> rows;
@@ -320,11 +341,13 @@ std::vector<Row>& Rows() {
 
 void BM_Sweeps(benchmark::State& state, CaseKey key, Start start) {
   const Problem& problem = GetCase(key).Get(start);
-  SweepCount accelerated, plain;
+  SweepCount accelerated, plain, global{-2, 0};
   for (auto _ : state) {
     accelerated = CountAccelerated(problem);
     plain = CountPlain(problem);
+    if (key.camera_groups > 1) global = CountAccelerated(problem, /*per_group=*/false);
   }
+  if (key.camera_groups > 1) state.counters["global_similarity_sweeps"] = global.sweeps;
   const double gap = (accelerated.final_phi - problem.phi_opt) / problem.phi_opt;
   state.counters["sweeps_to_1e-6"] = accelerated.sweeps;
   state.counters["plain_sweeps_to_1e-6"] = plain.sweeps;
@@ -334,7 +357,8 @@ void BM_Sweeps(benchmark::State& state, CaseKey key, Start start) {
   state.counters["accel_final_gap"] = gap;
   Rows().push_back({CaseName(key) + "/" + StartName(start),
                     static_cast<int>(problem.start.observations.size()), problem.phi_opt,
-                    problem.bundle_iterations, accelerated.sweeps, plain.sweeps, gap});
+                    problem.bundle_iterations, accelerated.sweeps, plain.sweeps, gap,
+                    global.sweeps});
 }
 
 // --- One warm frame through the real-time API --------------------------------
@@ -409,6 +433,32 @@ void RegisterAll() {
       }
     }
   }
+  // Weakly linked camera groups: 2 groups of 4 cameras x 400 points and 4
+  // of 4 cameras x 1000 points (ring), 3 or 5 / 10 link points per pair of
+  // consecutive groups; control spread over the field, or in group 0 only
+  // (ctl-g0: the datum reaches the other groups only through the links);
+  // fixed cameras are cameras 0 and 1 (group 0).
+  struct GroupCase {
+    int cameras, points, groups, link;
+  };
+  for (const GroupCase& gc : {GroupCase{8, 400, 2, 3}, GroupCase{8, 400, 2, 5},
+                              GroupCase{16, 1000, 4, 3}, GroupCase{16, 1000, 4, 10}}) {
+    for (const auto& [datum, control_group] :
+         {std::pair{SimDatum::kFree, -1}, std::pair{SimDatum::kFixedControl, -1},
+          std::pair{SimDatum::kFixedControl, 0}, std::pair{SimDatum::kWeightedControl, 0},
+          std::pair{SimDatum::kFixedCameras, -1}}) {
+      CaseKey key{datum, gc.cameras, gc.points, 1.0};
+      key.camera_groups = gc.groups;
+      key.link_points = gc.link;
+      key.control_group = control_group;
+      for (Start start : {Start::kCold, Start::kWarm}) {
+        const std::string name = "BM_Sweeps/" + CaseName(key) + "/" + StartName(start);
+        benchmark::RegisterBenchmark(name.c_str(), BM_Sweeps, key, start)
+            ->Iterations(1)
+            ->Unit(benchmark::kMillisecond);
+      }
+    }
+  }
   // Self-calibration (the simulator starts the intrinsics at their true
   // values; the cold start perturbs points and poses only), controlled datums.
   for (Calibration calibration : {Calibration::kSelf, Calibration::kGroup}) {
@@ -444,14 +494,17 @@ void PrintTable() {
       "\nSweeps to within %g of the optimal phi (-1: not within the cap of %d "
       "accelerated / %d plain)\n",
       kGap, kAcceleratedCap, kPlainCap);
-  std::printf("| %-44s | %7s | %6s | %11s | %5s | %11s |\n", "network/start", "obs", "bundle",
-              "accelerated", "plain", "accel gap");
-  std::printf("|%s|%s|%s|%s|%s|%s|\n", std::string(46, '-').c_str(), std::string(9, '-').c_str(),
+  std::printf("| %-44s | %7s | %6s | %11s | %5s | %11s | %8s |\n", "network/start", "obs", "bundle",
+              "accelerated", "plain", "accel gap", "global");
+  std::printf("|%s|%s|%s|%s|%s|%s|%s|\n", std::string(46, '-').c_str(), std::string(9, '-').c_str(),
               std::string(8, '-').c_str(), std::string(13, '-').c_str(),
-              std::string(7, '-').c_str(), std::string(13, '-').c_str());
+              std::string(7, '-').c_str(), std::string(13, '-').c_str(),
+              std::string(10, '-').c_str());
   for (const Row& r : Rows()) {
-    std::printf("| %-44s | %7d | %6d | %11d | %5d | %11.2e |\n", r.name.c_str(), r.observations,
-                r.bundle_iterations, r.accelerated, r.plain, r.accel_final_gap);
+    const std::string global = r.global_similarity == -2 ? "" : std::to_string(r.global_similarity);
+    std::printf("| %-44s | %7d | %6d | %11d | %5d | %11.2e | %8s |\n", r.name.c_str(),
+                r.observations, r.bundle_iterations, r.accelerated, r.plain, r.accel_final_gap,
+                global.c_str());
   }
 }
 
