@@ -736,13 +736,18 @@ bool SeparateAdjuster::GroupSimilarityCorrection(const Network& network, SweepFi
   link_n_.setZero();
   link_b_.setZero();
   using Matrix27 = Eigen::Matrix<double, 2, 7>;
+  LinkPhi before;  // as ComputeLinkPhi, from the same residuals
   for (const int o : link_obs_) {
     const Observation& obs = network.observations[o];
     if (!solution_.observations[o].used || packed_.PointFlagged(obs.point)) continue;
     Eigen::Vector3d xc;
     Eigen::Vector2d r;
     Eigen::Matrix<double, 2, 3> dp;
-    if (!Residual(network, o, &xc, &r, &dp, nullptr)) continue;
+    if (!Residual(network, o, &xc, &r, &dp, nullptr)) {
+      ++before.behind;
+      continue;
+    }
+    before.phi += r.dot(weight_[o].cwiseProduct(r));
     const Eigen::Matrix<double, 2, 3> a = dp * pose_[obs.camera].rotation;  // d r / d X_world
     const Eigen::Vector3d x = packed_.PointXyz(obs.point);
     const unsigned mask = similarity_mask_[obs.point];
@@ -777,10 +782,15 @@ bool SeparateAdjuster::GroupSimilarityCorrection(const Network& network, SweepFi
     }
   }
   for (const int i : moving_control_points_) {
-    const int cb = column(point_link_group_[i]);
-    if (cb < 0) continue;
     const Point& point = network.points[i];
     const Eigen::Vector3d xyz = packed_.PointXyz(i);
+    for (int q = 0; q < 3; ++q) {
+      if (point.control.IsFixed(q)) continue;
+      const double d = (xyz[q] - point.control.xyz[q]) / point.control.sigma[q];
+      before.phi += d * d;
+    }
+    const int cb = column(point_link_group_[i]);
+    if (cb < 0) continue;
     const Matrix67 moving = h(point_link_group_[i], xyz);
     for (int q = 0; q < 3; ++q) {
       if (point.control.IsFixed(q) || !(similarity_mask_[i] & (1u << q))) continue;
@@ -859,7 +869,6 @@ bool SeparateAdjuster::GroupSimilarityCorrection(const Network& network, SweepFi
   };
   for (int i = 0; i < n_points_; ++i) link_xyz_backup_[i] = packed_.PointXyz(i);
   for (int j = 0; j < n_cameras_; ++j) link_pose_backup_[j] = pose_[j];
-  const LinkPhi before = ComputeLinkPhi(network);
   double step = 1.0;
   for (int attempt = 0; attempt < 5; ++attempt, step *= 0.5) {
     const double change = apply(step);
