@@ -228,7 +228,6 @@ int Run(const Args& args) {
   const auto watchdog_half = std::chrono::microseconds(watchdog_us / 2);
   Clock::time_point next_frame = Clock::now();
   Clock::time_point next_status = next_frame + std::chrono::seconds(1);
-  Clock::time_point last_status_time = next_frame;
   Clock::time_point next_watchdog = next_frame;
   uint64_t sequence = 0, frame_sets_at_last_status = 0;
   bool ready = false, stopping = false;
@@ -246,27 +245,11 @@ int Run(const Args& args) {
     const uint64_t frame_sets = stats.frame_sets.load(std::memory_order_acquire);
     const Clock::time_point last_frame_time{
         Clock::duration(stats.last_frame_ns.load(std::memory_order_relaxed))};
-    if (!ready && frame_sets > 0) {
-      ready = true;
-      // The first status of the running daemon at once, with the cameras'
-      // state (a camera may be out of the network from the first set).
-      next_status = now;
-      notifier.Ready();
-      spdlog::info("sepadjd: first frame set solved, ready");
-    }
-    if (now >= next_status) {
-      const double elapsed_s = std::chrono::duration<double>(now - last_status_time).count();
-      status.frame_rate_hz =
-          elapsed_s > 0 ? static_cast<double>(frame_sets - frame_sets_at_last_status) / elapsed_s
-                        : 0;
-      frame_sets_at_last_status = frame_sets;
-      last_status_time = now;
-      status.frame_sets = frame_sets;
-      status.frames_not_converged = stats.not_converged.load();
-      next_status += std::chrono::seconds(1);
+    // The cameras into the status; the state and message they make.
+    const auto camera_state = [&](std::string* message) {
       output::DaemonState state =
           ready ? output::DaemonState::kRunning : output::DaemonState::kStarting;
-      std::string message = ready ? "running" : "starting";
+      *message = ready ? "running" : "starting";
       if (runner) {
         const std::vector<service::CameraCounters> counters = runner->Counters();
         int lost = 0, out = 0;
@@ -277,21 +260,41 @@ int Run(const Args& args) {
           status.cameras[j].in_network = counters[j].ok && !counters[j].out_of_network;
           if (!counters[j].ok) {
             ++lost;
-            message += (lost == 1 ? "; camera lost: " : ", ") + status.cameras[j].camera_id;
+            *message += (lost == 1 ? "; camera lost: " : ", ") + status.cameras[j].camera_id;
           }
         }
         for (size_t j = 0; j < counters.size(); ++j) {
           if (!counters[j].ok || !counters[j].out_of_network) continue;
           ++out;
-          message += (out == 1 ? "; camera out of the network (moved, or its observations no "
-                                 "longer fit; re-orienting): "
-                               : ", ") +
-                     status.cameras[j].camera_id;
+          *message += (out == 1 ? "; camera out of the network (moved, or its observations no "
+                                  "longer fit; re-orienting): "
+                                : ", ") +
+                      status.cameras[j].camera_id;
         }
         if (ready && lost + out > 0) state = output::DaemonState::kDegraded;
       } else {
         for (output::CameraStatusOutput& c : status.cameras) c.frames = frame_sets;
       }
+      return state;
+    };
+    if (!ready && frame_sets > 0) {
+      ready = true;
+      // With the cameras' state: one may be out of the network from the
+      // first set on.
+      std::string message;
+      const output::DaemonState state = camera_state(&message);
+      post_status(state, message);
+      notifier.Ready();
+      spdlog::info("sepadjd: first frame set solved, ready");
+    }
+    if (now >= next_status) {
+      status.frame_rate_hz = static_cast<double>(frame_sets - frame_sets_at_last_status);
+      frame_sets_at_last_status = frame_sets;
+      status.frame_sets = frame_sets;
+      status.frames_not_converged = stats.not_converged.load();
+      next_status += std::chrono::seconds(1);
+      std::string message;
+      output::DaemonState state = camera_state(&message);
       if (ready && now - last_frame_time > std::chrono::seconds(1)) {
         state = output::DaemonState::kStalled;
       }

@@ -251,7 +251,9 @@ TEST(SeparateAdjusterCameraGroups, FoundAndFasterThanOneSimilarity) {
       ASSERT_TRUE(solution.ok());
       // The one global similarity still crawls at the cap (gap ~4e-8 after
       // 1000 sweeps here): only the per-group correction must end at it.
-      if (per_group == 1) EXPECT_LE(std::abs(solution->summary.phi - phi_opt) / phi_opt, 1e-9);
+      if (per_group == 1) {
+        EXPECT_LE(std::abs(solution->summary.phi - phi_opt) / phi_opt, 1e-9);
+      }
       const auto& h = solution->summary.history;
       for (size_t k = 0; k < h.size() && sweeps[per_group] < 0; ++k) {
         if ((h[k].phi - phi_opt) / phi_opt <= 1e-6) sweeps[per_group] = static_cast<int>(k) + 1;

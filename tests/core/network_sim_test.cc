@@ -685,7 +685,9 @@ TEST(NetworkSim, UnderLinkedGroupsAreRefusedByTheValidator) {
       EXPECT_NE(m.find(keep == 2 ? "rotation about the axis" : "rotation about any axis through"),
                 std::string::npos)
           << m;
-      if (keep == 1) EXPECT_NE(m.find("the scale is free"), std::string::npos) << m;
+      if (keep == 1) {
+        EXPECT_NE(m.find("the scale is free"), std::string::npos) << m;
+      }
       EXPECT_NE(m.find("add points seen from cameras of both sides (at least 3, not on one line)"),
                 std::string::npos)
           << m;
