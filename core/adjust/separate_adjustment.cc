@@ -88,6 +88,16 @@ bool SolvePoseBlock(const Matrix6& v, const Vector6& b, double min_rcond, Vector
   return true;
 }
 
+// Adds the control terms of `point` at `xyz` to *phi: ((x - x_c) / sigma)^2
+// per weighted coordinate.
+void AddControlPhi(const Point& point, const Eigen::Vector3d& xyz, double* phi) {
+  for (int a = 0; a < 3; ++a) {
+    if (point.control.IsFixed(a)) continue;
+    const double d = (xyz[a] - point.control.xyz[a]) / point.control.sigma[a];
+    *phi += d * d;
+  }
+}
+
 }  // namespace
 
 SeparateAdjuster::SeparateAdjuster(const AdjustmentOptions& options) : options_(options) {}
@@ -789,11 +799,7 @@ bool SeparateAdjuster::GroupSimilarityCorrection(const Network& network, SweepFi
   for (const int i : moving_control_points_) {
     const Point& point = network.points[i];
     const Eigen::Vector3d xyz = packed_.PointXyz(i);
-    for (int q = 0; q < 3; ++q) {
-      if (point.control.IsFixed(q)) continue;
-      const double d = (xyz[q] - point.control.xyz[q]) / point.control.sigma[q];
-      before.phi += d * d;
-    }
+    AddControlPhi(point, xyz, &before.phi);
     const int cb = column(point_link_group_[i]);
     if (cb < 0) continue;
     const Matrix67 moving = h(point_link_group_[i], xyz);
@@ -901,13 +907,7 @@ SeparateAdjuster::LinkPhi SeparateAdjuster::ComputeLinkPhi(const Network& networ
     out.phi += r.dot(weight_[o].cwiseProduct(r));
   }
   for (const int i : moving_control_points_) {
-    const Point& point = network.points[i];
-    const Eigen::Vector3d xyz = packed_.PointXyz(i);
-    for (int q = 0; q < 3; ++q) {
-      if (point.control.IsFixed(q)) continue;
-      const double d = (xyz[q] - point.control.xyz[q]) / point.control.sigma[q];
-      out.phi += d * d;
-    }
+    AddControlPhi(network.points[i], packed_.PointXyz(i), &out.phi);
   }
   return out;
 }
@@ -1167,15 +1167,7 @@ double SeparateAdjuster::FinalPhi(const Network& network) {
     s.residual_px = scaled.cwiseProduct(network.observations[o].sigma_px);
     phi += scaled.squaredNorm();
   }
-  for (const int i : control_points_) {
-    const Point& p = network.points[i];
-    const Eigen::Vector3d xyz = packed_.PointXyz(i);
-    for (int a = 0; a < 3; ++a) {
-      if (p.control.IsFixed(a)) continue;
-      const double d = (xyz[a] - p.control.xyz[a]) / p.control.sigma[a];
-      phi += d * d;
-    }
-  }
+  for (const int i : control_points_) AddControlPhi(network.points[i], packed_.PointXyz(i), &phi);
   return phi;
 }
 
