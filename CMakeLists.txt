@@ -33,9 +33,17 @@ elseif(CMAKE_SYSTEM_PROCESSOR MATCHES "x86_64|AMD64")
   add_compile_options(-march=x86-64-v3)
 endif()
 add_compile_options(-Wall -Wextra -Wno-unused-parameter)
+# UBSan without its alignment and null checks: they instrument every
+# reference and pointer use, which in the Eigen code is 2.3x the compile time
+# of the rest of ASan + UBSan together (core/network/validate.cc at -O1: 118 s
+# of CPU with them, 50 s without, 43 s ASan alone; .text 4.7 MB vs 1.7 MB).
+# A null dereference still stops the test under ASan (SEGV report); x86 has
+# no alignment traps, and C++17's aligned new keeps Eigen's fixed-size types
+# aligned. The arithmetic, bounds, shift, enum/bool, return, vptr and
+# pointer-overflow checks stay on.
 if(SEPADJ_SANITIZE)
-  add_compile_options(-fsanitize=address,undefined -fno-omit-frame-pointer
-                      -fno-sanitize-recover=undefined)
+  add_compile_options(-fsanitize=address,undefined -fno-sanitize=alignment,null
+                      -fno-omit-frame-pointer -fno-sanitize-recover=undefined)
   add_link_options(-fsanitize=address,undefined)
 endif()
 
