@@ -81,12 +81,7 @@ double ComputePhi(const Network& network, std::vector<ObservationSolution>* obse
     phi += (r.array() / o.sigma_px.array()).square().sum();
   }
   for (const Point& p : network.points) {
-    if (!p.is_control) continue;
-    for (int a = 0; a < 3; ++a) {
-      if (p.control.IsFixed(a)) continue;
-      const double d = (p.xyz[a] - p.control.xyz[a]) / p.control.sigma[a];
-      phi += d * d;
-    }
+    if (p.is_control) phi += p.control.Phi(p.xyz);
   }
   return phi;
 }

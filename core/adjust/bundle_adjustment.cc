@@ -750,12 +750,7 @@ double BundleSolver::ActivePhi(double total_phi) const {
   }
   for (int i = 0; i < n_points_; ++i) {
     const Point& p = net_.points[i];
-    if (!pts_[i].active || !p.is_control) continue;
-    for (int a = 0; a < 3; ++a) {
-      if (p.control.IsFixed(a)) continue;
-      const double d = (p.xyz[a] - p.control.xyz[a]) / p.control.sigma[a];
-      phi += d * d;
-    }
+    if (pts_[i].active && p.is_control) phi += p.control.Phi(p.xyz);
   }
   return phi;
 }

@@ -88,16 +88,6 @@ bool SolvePoseBlock(const Matrix6& v, const Vector6& b, double min_rcond, Vector
   return true;
 }
 
-// Adds the control terms of `point` at `xyz` to *phi: ((x - x_c) / sigma)^2
-// per weighted coordinate.
-void AddControlPhi(const Point& point, const Eigen::Vector3d& xyz, double* phi) {
-  for (int a = 0; a < 3; ++a) {
-    if (point.control.IsFixed(a)) continue;
-    const double d = (xyz[a] - point.control.xyz[a]) / point.control.sigma[a];
-    *phi += d * d;
-  }
-}
-
 }  // namespace
 
 SeparateAdjuster::SeparateAdjuster(const AdjustmentOptions& options) : options_(options) {}
@@ -799,7 +789,7 @@ bool SeparateAdjuster::GroupSimilarityCorrection(const Network& network, SweepFi
   for (const int i : moving_control_points_) {
     const Point& point = network.points[i];
     const Eigen::Vector3d xyz = packed_.PointXyz(i);
-    AddControlPhi(point, xyz, &before.phi);
+    before.phi += point.control.Phi(xyz);
     const int cb = column(point_link_group_[i]);
     if (cb < 0) continue;
     const Matrix67 moving = h(point_link_group_[i], xyz);
@@ -907,7 +897,7 @@ SeparateAdjuster::LinkPhi SeparateAdjuster::ComputeLinkPhi(const Network& networ
     out.phi += r.dot(weight_[o].cwiseProduct(r));
   }
   for (const int i : moving_control_points_) {
-    AddControlPhi(network.points[i], packed_.PointXyz(i), &out.phi);
+    out.phi += network.points[i].control.Phi(packed_.PointXyz(i));
   }
   return out;
 }
@@ -1167,7 +1157,7 @@ double SeparateAdjuster::FinalPhi(const Network& network) {
     s.residual_px = scaled.cwiseProduct(network.observations[o].sigma_px);
     phi += scaled.squaredNorm();
   }
-  for (const int i : control_points_) AddControlPhi(network.points[i], packed_.PointXyz(i), &phi);
+  for (const int i : control_points_) phi += network.points[i].control.Phi(packed_.PointXyz(i));
   return phi;
 }
 

@@ -44,6 +44,17 @@ struct ControlPoint {
   Eigen::Vector3d sigma = Eigen::Vector3d::Zero();  // 0: coordinate fixed
   bool IsFixed(int axis) const { return sigma[axis] == 0.0; }
   bool AllFixed() const { return sigma.isZero(); }
+  // The weighted control's term of phi at `point`: the sum over the
+  // weighted (not fixed) axes of ((point - xyz) / sigma)^2.
+  double Phi(const Eigen::Vector3d& point) const {
+    double phi = 0;
+    for (int a = 0; a < 3; ++a) {
+      if (IsFixed(a)) continue;
+      const double d = (point[a] - xyz[a]) / sigma[a];
+      phi += d * d;
+    }
+    return phi;
+  }
 };
 
 struct Point {
