@@ -99,7 +99,10 @@ void YamlChecker::Report(const YAML::Mark& mark, const std::string& path,
                          const std::string& message) {
   std::string line = source_;
   if (!mark.is_null()) {
-    line += ":" + std::to_string(mark.line + 1) + ":" + std::to_string(mark.column + 1);
+    // (Appended piece by piece: GCC 12 at -O3 warns falsely, -Wstringop-overflow,
+    // on `":" + std::to_string(...)`.)
+    line.append(":").append(std::to_string(mark.line + 1));
+    line.append(":").append(std::to_string(mark.column + 1));
   }
   line += ": ";
   if (!path.empty()) line += path + ": ";

@@ -366,13 +366,16 @@ TEST_F(SepadjdTest, CameraThatStopsIsReportedLostOthersMeasureItComesBack) {
     const bool gap = k >= 10 && k < 40;
     EXPECT_EQ((j.at("flags").get<uint32_t>() & 0x1) != 0, gap) << "frame " << k;
     // The first two sets without cam3 wait max_wait (100 ms) for it; then
-    // it is absent and the sets wait a quarter of that.
+    // it is absent and the sets wait a quarter of that (25 ms). The upper
+    // bound is that of "no longer the whole max_wait", with room for the
+    // scheduling delays of a loaded machine (61 ms seen under ASan beside
+    // three other tests).
     const double sync_us = j.at("solver").at("latency_us").at("sync").get<double>();
     if (k == 10 || k == 11) {
       EXPECT_GE(sync_us, 99'000) << "frame " << k;
     }
     if (k >= 12 && k < 40) {
-      EXPECT_LT(sync_us, 50'000) << "frame " << k;
+      EXPECT_LT(sync_us, 90'000) << "frame " << k;
       EXPECT_GE(sync_us, 24'000) << "frame " << k;
     }
     for (const nlohmann::json& t : j.at("targets")) {
