@@ -47,6 +47,15 @@ if(SEPADJ_SANITIZE)
   add_link_options(-fsanitize=address,undefined)
 endif()
 
+# A library's precompiled headers (the headers most of its units include,
+# parsed once), for its C++ units only: a library may also compile C (the
+# daemon's IDL type support).
+function(sepadj_precompile_headers target)
+  set(headers ${ARGN})
+  list(TRANSFORM headers REPLACE "(.+)" "$<$<COMPILE_LANGUAGE:CXX>:<\\1$<ANGLE-R>>")
+  target_precompile_headers(${target} PRIVATE ${headers})
+endfunction()
+
 find_package(Eigen3 3.4 REQUIRED NO_MODULE)
 find_package(nlohmann_json 3.10 REQUIRED)
 find_package(spdlog REQUIRED)

@@ -6,7 +6,6 @@ target_include_directories(sepadj_core PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(sepadj_core PUBLIC Eigen3::Eigen nlohmann_json::nlohmann_json
                       spdlog::spdlog opencv_core opencv_imgproc opencv_calib3d
                       Threads::Threads)
-# The headers most of core's translation units include (Eigen alone is ~1/2
-# to 3/4 of a small unit's compile time), parsed once for the library.
-target_precompile_headers(sepadj_core PRIVATE <Eigen/Core> <Eigen/Geometry> <nlohmann/json.hpp>
-                          <algorithm> <cmath> <cstdint> <map> <memory> <string> <vector>)
+# (Eigen alone is ~1/2 to 3/4 of a small unit's compile time.)
+sepadj_precompile_headers(sepadj_core Eigen/Core Eigen/Geometry nlohmann/json.hpp algorithm cmath
+                          cstdint map memory string vector)

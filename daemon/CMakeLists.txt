@@ -15,12 +15,8 @@ add_library(sepadj_daemon STATIC ${SEPADJ_DAEMON_SOURCES})
 target_include_directories(sepadj_daemon PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(sepadj_daemon PUBLIC sepadj_core sepadj_drivers sepadj_idl yaml-cpp CycloneDDS::ddsc
                       PkgConfig::SYSTEMD Threads::Threads)
-# As in core: the headers most units include, parsed once for the library
-# (C++ only: the IDL's generated C is compiled in this library too).
-set(SEPADJ_DAEMON_PCH Eigen/Core nlohmann/json.hpp spdlog/spdlog.h yaml-cpp/yaml.h atomic chrono
-    memory mutex string thread vector)
-list(TRANSFORM SEPADJ_DAEMON_PCH REPLACE "(.+)" "$<$<COMPILE_LANGUAGE:CXX>:<\\1$<ANGLE-R>>")
-target_precompile_headers(sepadj_daemon PRIVATE ${SEPADJ_DAEMON_PCH})
+sepadj_precompile_headers(sepadj_daemon Eigen/Core nlohmann/json.hpp spdlog/spdlog.h
+                          yaml-cpp/yaml.h atomic chrono memory mutex string thread vector)
 
 file(GLOB SEPADJ_CLI_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/cli/*.cc)
 add_executable(sepadj ${SEPADJ_CLI_SOURCES})

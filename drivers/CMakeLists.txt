@@ -6,7 +6,5 @@ add_library(sepadj_drivers STATIC ${SEPADJ_DRIVERS_SOURCES})
 target_include_directories(sepadj_drivers PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(sepadj_drivers PUBLIC sepadj_core Threads::Threads
                       PRIVATE PkgConfig::ARAVIS PkgConfig::LIBCAMERA ZLIB::ZLIB)
-# As in core: the headers most units include, parsed once for the library.
-target_precompile_headers(sepadj_drivers PRIVATE <Eigen/Core> <nlohmann/json.hpp>
-                          <spdlog/spdlog.h> <atomic> <chrono> <memory> <mutex> <string>
-                          <thread> <vector>)
+sepadj_precompile_headers(sepadj_drivers Eigen/Core nlohmann/json.hpp spdlog/spdlog.h atomic chrono
+                          memory mutex string thread vector)
