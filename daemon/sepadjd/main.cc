@@ -252,26 +252,41 @@ int Run(const Args& args) {
       *message = ready ? "running" : "starting";
       if (runner) {
         const std::vector<service::CameraCounters> counters = runner->Counters();
-        int lost = 0, out = 0;
+        // A recording that has played to its end is not a lost camera: it
+        // delivered every frame, and the pipeline may still be solving them.
+        // Only one that ended before the others leaves the network short.
+        const auto sound = [&](size_t j) { return counters[j].ok || counters[j].ended; };
+        const size_t ended_count = static_cast<size_t>(
+            std::count_if(counters.begin(), counters.end(), [](const auto& c) { return c.ended; }));
+        const bool all_ended = ended_count == counters.size();
+        int lost = 0, out = 0, ended = 0;
         for (size_t j = 0; j < counters.size(); ++j) {
-          status.cameras[j].ok = counters[j].ok;
+          status.cameras[j].ok = sound(j);
           status.cameras[j].frames = counters[j].frames;
           status.cameras[j].frames_lost = counters[j].dropped + counters[j].errors;
-          status.cameras[j].in_network = counters[j].ok && !counters[j].out_of_network;
-          if (!counters[j].ok) {
+          status.cameras[j].in_network =
+              sound(j) && !counters[j].out_of_network && (!counters[j].ended || all_ended);
+          if (!sound(j)) {
             ++lost;
             *message += (lost == 1 ? "; camera lost: " : ", ") + status.cameras[j].camera_id;
           }
         }
         for (size_t j = 0; j < counters.size(); ++j) {
-          if (!counters[j].ok || !counters[j].out_of_network) continue;
+          if (!sound(j) || !counters[j].out_of_network) continue;
           ++out;
           *message += (out == 1 ? "; camera out of the network (moved, or its observations no "
                                   "longer fit; re-orienting): "
                                 : ", ") +
                       status.cameras[j].camera_id;
         }
-        if (ready && lost + out > 0) state = output::DaemonState::kDegraded;
+        for (size_t j = 0; j < counters.size(); ++j) {
+          if (!counters[j].ended) continue;
+          ++ended;
+          *message += (ended == 1 ? "; recording ended: " : ", ") + status.cameras[j].camera_id;
+        }
+        if (ready && (lost + out > 0 || (ended > 0 && !all_ended))) {
+          state = output::DaemonState::kDegraded;
+        }
       } else {
         for (output::CameraStatusOutput& c : status.cameras) c.frames = frame_sets;
       }
@@ -302,10 +317,11 @@ int Run(const Args& args) {
       char text[160];
       std::snprintf(text, sizeof text, "%.1f frame sets/s, %d targets measured, sigma0 %.3f",
                     status.frame_rate_hz, stats.measured.load(), stats.sigma0.load());
-      // The lost and taken-out cameras too, where `systemctl status` shows it.
-      const size_t lost_at = message.find("; camera ");
-      notifier.SetStatus(lost_at == std::string::npos ? std::string(text)
-                                                      : text + message.substr(lost_at));
+      // The lost, taken-out and ended cameras too, where `systemctl status`
+      // shows it.
+      const size_t cameras_at = message.find("; ");
+      notifier.SetStatus(cameras_at == std::string::npos ? std::string(text)
+                                                         : text + message.substr(cameras_at));
     }
     if (watchdog_us > 0 && now >= next_watchdog) {
       // Only while frame sets really flow: a stalled pipeline gets restarted.

@@ -391,6 +391,84 @@ TEST_F(SepadjdTest, CameraThatStopsIsReportedLostOthersMeasureItComesBack) {
   EXPECT_GE(measured, targets * 97 / 100) << measured << " of " << targets;
 }
 
+TEST_F(SepadjdTest, RecordingThatEndsEarlyIsNotALostCamera) {
+  // At 10 Hz, cam3's recording ends after frame set 19, the others' after
+  // 59: cam3's source reports the end of its recording. That is not a
+  // lost camera (nothing failed): the status says "recording ended: cam3",
+  // never "camera lost", DEGRADED while the other cameras go on without it
+  // (cam3 ok, not in the network), and once every recording has ended and
+  // the last sets are solved, the daemon stops with exit 0.
+  const testing::Cell cell = testing::MakeCell();
+  testing::RecordingOptions ro;
+  ro.rate_hz = 10;
+  ro.missing = [](int camera, int k) { return camera == 3 && k >= 20; };
+  const testing::CellRecording rec =
+      testing::WriteCellRecording(cell, 60, (dir_ / "rec").string(), ro);
+  const fs::path config = dir_ / "cell.yaml", results = dir_ / "r.jsonl";
+  std::ofstream(config) << testing::CellYaml(
+      cell, rec.directory, "recorded", 0.01, nullptr,
+      std::string(kRecordingSolver) +
+          "sync: {mode: sequence, max_wait_ms: 100, incomplete: partial, min_cameras: 2}\n"
+          "outputs:\n  dds:\n    domain: 86\n    profile: " SEPADJ_SOURCE_DIR
+          "/config/cyclonedds-loopback.xml\n  results_file: " +
+          results.string() + "\n");
+  ::setenv("CYCLONEDDS_URI",
+           ("file://" + std::string(SEPADJ_SOURCE_DIR) + "/config/cyclonedds-loopback.xml").c_str(),
+           1);
+  ChildProcess listen({SEPADJ_CLI, "listen", "--domain", "86", "--prefix", "sepadj_", "--topic",
+                       "status", "--format", "jsonl", "--timeout", "120"});
+  std::this_thread::sleep_for(std::chrono::milliseconds(500));  // let it join first
+  NotifySocket notify(dir_ / "notify");
+  ASSERT_TRUE(notify.bound());
+  const auto process = StartUnderNotify({SEPADJD, "--config", config.string()}, dir_ / "notify");
+  ChildProcess& daemon = *process;
+  ASSERT_GT(daemon.pid(), 0);
+  EXPECT_TRUE(notify.WaitFor("READY=1"));
+  EXPECT_TRUE(notify.WaitFor("recording ended: cam3"));
+  EXPECT_TRUE(notify.WaitFor("STOPPING=1"));
+  const std::string log = daemon.ReadAll();
+  EXPECT_EQ(daemon.Wait(), 0) << log;
+  EXPECT_NE(log.find("every frame source has ended"), std::string::npos) << log;
+  for (const std::string& m : notify.messages()) {
+    EXPECT_EQ(m.find("camera lost"), std::string::npos) << m;
+  }
+
+  std::string heard = listen.ReadUntil("\"state\":\"stopping\"", 20'000);
+  listen.Kill();
+  heard += listen.ReadAll();
+  listen.Wait();
+  const std::vector<std::string> statuses = SplitLines(heard);
+  int cam3_ended = 0;
+  for (const std::string& line : statuses) {
+    const nlohmann::json s = nlohmann::json::parse(line);
+    const std::string state = s.at("state").get<std::string>();
+    if (state == "starting" || state == "stopping") continue;
+    EXPECT_EQ(s.at("cameras_lost"), 0) << line;
+    const std::string message = s.at("message").get<std::string>();
+    EXPECT_EQ(message.find("camera lost"), std::string::npos) << line;
+    for (const nlohmann::json& c : s.at("cameras")) EXPECT_TRUE(c.at("ok").get<bool>()) << line;
+    // While the others still deliver: cam3 out of the network, DEGRADED.
+    // (Once the others have ended too, it reads "recording ended: cam0, ...".)
+    if (message.find("recording ended: cam3") != std::string::npos) {
+      ++cam3_ended;
+      EXPECT_EQ(state, "degraded") << line;
+      for (const nlohmann::json& c : s.at("cameras")) {
+        EXPECT_EQ(c.at("in_network").get<bool>(), c.at("camera_id") != "cam3") << line;
+      }
+    }
+  }
+  // The others deliver 4 s after cam3's end; a status every second.
+  EXPECT_GE(cam3_ended, 2) << heard;
+
+  const std::vector<std::string> lines = SplitLines(ReadFile(results));
+  ASSERT_EQ(lines.size(), 60u);
+  for (size_t k = 0; k < lines.size(); ++k) {
+    const nlohmann::json j = nlohmann::json::parse(lines[k]);
+    ASSERT_EQ(j.at("sequence").get<uint64_t>(), k);
+    EXPECT_EQ((j.at("flags").get<uint32_t>() & 0x1) != 0, k >= 20) << "frame " << k;
+  }
+}
+
 TEST_F(SepadjdTest, CameraThatNoLongerFitsIsReportedOutOfTheNetwork) {
   // The demo cell rendered with cam3's fx 0.4 % longer than the cell file
   // says: cam3 delivers and its targets match, but no pose fits them; it is
