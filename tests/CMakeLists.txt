@@ -80,6 +80,14 @@ foreach(src ${SEPADJ_TEST_SOURCES})
   if(name MATCHES "cli")
     add_dependencies(${name} sepadj)  # runs the CLI as a process
   endif()
+  # ctest -j starts the tests of highest COST first (a clean tree has no
+  # timing data): the two locked groups, run one test at a time (DDS /
+  # daemon 67 s, GigE 33 s under ASan), and the longest test (the sweep
+  # kernel against its reference, 43 s) would otherwise be left for the end
+  # of the phase, one core idle.
+  if(name MATCHES "dds|listen|python|sepadjd|^aravis_gv_|^sweep_kernel_test$")
+    list(APPEND properties COST 100)
+  endif()
   gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60 PROPERTIES ${properties})
 endforeach()
 
