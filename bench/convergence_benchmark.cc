@@ -415,6 +415,88 @@ void BM_WarmFrame(benchmark::State& state, SimDatum datum, bool by_sweeps, bool 
   state.counters["sweeps"] = sweeps;
 }
 
+// --- A sequence of warm frames through one adjuster ---------------------------
+
+// BM_WarmSequence/<network>/carry<0|1>/depth<m>: frame A (the cold network)
+// solved by the accelerated adjuster, then kSequenceFrames frames, each the
+// cell a moment later (NextFrame: fresh motion and noise) started from the
+// adjuster's solution of the frame before, as the real-time pipeline does
+// (its stopping rule: phi_tolerance 1e-7, the cell's solver default,
+// max_iterations 60). Each frame's optimum from the bundle adjustment.
+// carry1: AdjustmentOptions::anderson_carry_history; depth: anderson_depth.
+//   sweeps_median    median over the frames of the first k with
+//                    (phi_k - phi_opt) / phi_opt <= 1e-6 in the pipeline's
+//                    solve (a frame whose solve stops short counts as 61)
+//   sweeps_max       the largest
+//   not_reached      frames whose stopping rule stopped short of 1e-6
+//   to_gap_cpu_us    median over the frames of the thread CPU time of a
+//                    Solve() that stops at 1e-6 (max_iterations = k, on a
+//                    copy of the adjuster as it stood before the frame;
+//                    each frame's time the median of 15 such solves)
+//   rule_cpu_us      median over the frames of the CPU time of the
+//                    pipeline's own Solve() (the stopping rule's sweeps)
+constexpr int kSequenceFrames = 15;
+constexpr int kSequenceTimings = 15;
+
+void BM_WarmSequence(benchmark::State& state, CaseKey key, bool carry, int depth) {
+  const SimOptions cold_options = MakeSimOptions(key, "cold");
+  const SimulatedNetwork sim = Simulate(cold_options);
+  AdjustmentOptions options;
+  options.method = Method::kAccelerated;
+  options.phi_tolerance = 1e-7;
+  options.max_iterations = 60;
+  options.compute_covariance = false;
+  options.anderson_carry_history = carry;
+  options.anderson_depth = depth;
+  std::vector<double> sweeps, to_gap_us, rule_us, samples;
+  int not_reached = 0;
+  for (auto _ : state) {
+    sweeps.clear();
+    to_gap_us.clear();
+    rule_us.clear();
+    not_reached = 0;
+    SeparateAdjuster adjuster(options);
+    Network net = sim.network;
+    if (!adjuster.Prepare(net).ok()) Fail("prepare failed");
+    adjuster.Solve(&net);  // frame A, cold
+    for (int f = 0; f < kSequenceFrames; ++f) {
+      net = NextFrame(sim, cold_options, net, /*seed=*/2001 + f);
+      const Network start = net;
+      Network optimum = net;
+      const double phi_opt = SolveToOptimum(&optimum);
+      // The pipeline's solve, and the sweeps it took to 1e-6; then the time
+      // of a solve that stops there, from the adjuster as it stood before.
+      const SeparateAdjuster before = adjuster;
+      const double c0 = ThreadCpuSeconds();
+      const Solution& s = adjuster.Solve(&net);
+      rule_us.push_back((ThreadCpuSeconds() - c0) * 1e6);
+      const int k = FirstWithinGap(s.summary.history, phi_opt, 0);
+      if (k < 0) ++not_reached;
+      AdjustmentOptions stop_options = options;
+      stop_options.phi_tolerance = 0;
+      stop_options.max_iterations = k;
+      if (k > 0) {
+        samples.clear();
+        for (int r = 0; r < kSequenceTimings; ++r) {
+          SeparateAdjuster timed = before;  // (its history vector is not timed)
+          if (!timed.SetOptions(stop_options).ok()) Fail("options");
+          Network copy = start;
+          const double t0 = ThreadCpuSeconds();
+          timed.Solve(&copy);
+          samples.push_back((ThreadCpuSeconds() - t0) * 1e6);
+        }
+        to_gap_us.push_back(Median(samples));
+      }
+      sweeps.push_back(k > 0 ? k : options.max_iterations + 1);
+    }
+  }
+  state.counters["sweeps_median"] = Median(sweeps);
+  state.counters["sweeps_max"] = *std::max_element(sweeps.begin(), sweeps.end());
+  state.counters["not_reached"] = not_reached;
+  state.counters["to_gap_cpu_us"] = to_gap_us.empty() ? -1 : Median(to_gap_us);
+  state.counters["rule_cpu_us"] = Median(rule_us);
+}
+
 void RegisterAll() {
   const SimDatum datums[] = {SimDatum::kFree, SimDatum::kFixedControl, SimDatum::kWeightedControl,
                              SimDatum::kFixedCameras};
@@ -471,6 +553,38 @@ void RegisterAll() {
               ->Iterations(1)
               ->Unit(benchmark::kMillisecond);
         }
+      }
+    }
+  }
+  for (CaseKey key : {CaseKey{SimDatum::kFree, 4, 100, 1.0}, CaseKey{SimDatum::kFree, 8, 1000, 0.5},
+                      CaseKey{SimDatum::kFree, 16, 5000, 1.0}}) {
+    for (SimDatum datum : datums) {
+      key.datum = datum;
+      for (const auto& [carry, depth] :
+           {std::pair{false, 5}, std::pair{true, 5}, std::pair{false, 8}, std::pair{true, 8}}) {
+        const std::string name = "BM_WarmSequence/" + CaseName(key) + "/carry" +
+                                 (carry ? "1" : "0") + "/depth" + std::to_string(depth);
+        benchmark::RegisterBenchmark(name.c_str(), BM_WarmSequence, key, carry, depth)
+            ->Iterations(1)
+            ->Unit(benchmark::kMillisecond);
+      }
+    }
+  }
+  for (const GroupCase& gc : {GroupCase{8, 400, 2, 3}, GroupCase{16, 1000, 4, 3}}) {
+    for (const auto& [datum, control_group] :
+         {std::pair{SimDatum::kFree, -1}, std::pair{SimDatum::kFixedControl, 0},
+          std::pair{SimDatum::kFixedCameras, -1}}) {
+      CaseKey key{datum, gc.cameras, gc.points, 1.0};
+      key.camera_groups = gc.groups;
+      key.link_points = gc.link;
+      key.control_group = control_group;
+      for (const auto& [carry, depth] :
+           {std::pair{false, 5}, std::pair{true, 5}, std::pair{false, 8}, std::pair{true, 8}}) {
+        const std::string name = "BM_WarmSequence/" + CaseName(key) + "/carry" +
+                                 (carry ? "1" : "0") + "/depth" + std::to_string(depth);
+        benchmark::RegisterBenchmark(name.c_str(), BM_WarmSequence, key, carry, depth)
+            ->Iterations(1)
+            ->Unit(benchmark::kMillisecond);
       }
     }
   }

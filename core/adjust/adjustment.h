@@ -39,6 +39,22 @@ struct AdjustmentOptions {
   int max_outlier_rounds = 3;
   // Accelerated method.
   int anderson_depth = 5;
+  // Accelerated method, real-time use (one SeparateAdjuster, Solve() frame
+  // after frame): a solve starts with the Anderson history (secant pairs)
+  // of the adjuster's previous solve instead of an empty one. Between
+  // frames of one cell the sweep's linear part (geometry, weights) barely
+  // changes while its fixed point moves, and the differences of the history
+  // see only the linear part: the slow modes are modelled from the first
+  // sweep instead of being learnt again in every frame. Same fixed point;
+  // discarded, as always, when an extrapolation raises phi. Not carried
+  // after Prepare, a far start (separate_adjustment.h, c.), a numerical
+  // failure, a camera turned by more than 0.05 rad since the last solve
+  // began (re-oriented), into a solve whose active observations differ from
+  // the last solve's in more than 5 % of them (a camera taken out), or with
+  // weakly linked camera groups (measured slower there). Off here,
+  // so that offline solves do not depend on what the adjuster solved
+  // before; the daemon's pipelines turn it on (service::SolverOptions).
+  bool anderson_carry_history = false;
   bool similarity_correction = true;
   // The similarity correction holds weighted control points where they are
   // and moves the rest of the network (true), or moves them too (false).

@@ -98,6 +98,17 @@ Status SeparateAdjuster::SetOptions(const AdjustmentOptions& options) {
     return Error{"SeparateAdjuster: method must be separate or accelerated"};
   }
   options_ = options;
+  // After Prepare: the history ring follows a new depth (an allocation,
+  // here and not in a solve); its old entries are of no use then.
+  const int slots = std::max(options_.anderson_depth, 1) + 1;
+  if (state_size_ > 0 && f_hist_.cols() != slots) {
+    f_hist_.setZero(state_size_, slots);
+    g_hist_.setZero(state_size_, slots);
+    history_ = 0;
+    history_head_ = 0;
+    carry_ready_ = false;
+    carried_ = false;
+  }
   return Status::Ok();
 }
 
@@ -253,6 +264,9 @@ Status SeparateAdjuster::Prepare(const Network& network) {
   metric_.setOnes(state_size_);
   f_hist_.setZero(state_size_, depth + 1);
   g_hist_.setZero(state_size_, depth + 1);
+  carry_ready_ = false;
+  carried_ = false;
+  last_active_.assign(n_observations_, 1);
   reference_rotation_.assign(n_cameras_, Eigen::Matrix3d::Identity());
 
   solution_.points.assign(n_points_, PointSolution{});
@@ -943,7 +957,36 @@ void SeparateAdjuster::UnpackState(const Eigen::VectorXd& x) {
 void SeparateAdjuster::ResetAnderson() {
   history_ = 0;
   history_head_ = 0;
+  carried_ = false;
   for (int j = 0; j < n_cameras_; ++j) reference_rotation_[j] = pose_[j].rotation;
+}
+
+void SeparateAdjuster::StartAnderson() {
+  // The carried history's rotation coordinates are relative to the
+  // reference rotations of when it was started. The new iterates take the
+  // current poses as their reference; the stored entries are shifted onto
+  // the first of them (AndersonExtrapolate), so only their differences
+  // count, and those change by O(turn) relative (Log(Exp(a) Exp(-b)) =
+  // a - b - a x b / 2 + ...): a model of the sweep, not part of the fixed
+  // point. A camera turned by more than 0.05 rad since (re-oriented,
+  // bumped) is a new geometry: a fresh start. Not with weakly linked
+  // camera groups either: there the carried history measured more sweeps,
+  // not fewer (bench/README.md, BM_WarmSequence: medians 9-14 -> 11-17).
+  constexpr double kMaxTurnRad = 0.05;
+  bool carry = options_.anderson_carry_history && carry_ready_ && active_kept_ && history_ >= 2 &&
+               link_groups_ == 1;
+  for (int j = 0; carry && j < n_cameras_; ++j) {
+    const Eigen::Matrix3d turn = pose_[j].rotation * reference_rotation_[j].transpose();
+    // |angle| <= t  <=>  trace >= 1 + 2 cos t.
+    carry = turn.trace() >= 1.0 + 2.0 * std::cos(kMaxTurnRad);
+  }
+  carry_ready_ = false;
+  if (!carry) {
+    ResetAnderson();
+    return;
+  }
+  for (int j = 0; j < n_cameras_; ++j) reference_rotation_[j] = pose_[j].rotation;
+  carried_ = true;
 }
 
 bool SeparateAdjuster::AndersonExtrapolate(const Eigen::VectorXd& x, const Eigen::VectorXd& g,
@@ -953,12 +996,30 @@ bool SeparateAdjuster::AndersonExtrapolate(const Eigen::VectorXd& x, const Eigen
   std::copy_n(packed_.PointMetrics(), packed_.PointStateSize(), metric_.data());
   const int depth = options_.anderson_depth;
   const int slots = depth + 1;
-  // Store f = g - x and g in the ring buffer.
-  f_hist_.col(history_head_) = g - x;
-  g_hist_.col(history_head_) = g;
-  const int newest = history_head_;
-  history_head_ = (history_head_ + 1) % slots;
-  history_ = std::min(history_ + 1, slots);
+  int newest;
+  if (carried_) {
+    // The first sweep of a solve that carries the last solve's history:
+    // every stored entry is shifted by the same vector so that the newest
+    // becomes (f, g) of this sweep. Their differences, the secant pairs,
+    // are unchanged, and none spans the two solves (whose fixed points
+    // differ).
+    carried_ = false;
+    newest = (history_head_ - 1 + slots) % slots;
+    for (int age = history_ - 1; age >= 1; --age) {
+      const int q = (newest - age + slots) % slots;
+      f_hist_.col(q) += (g - x) - f_hist_.col(newest);
+      g_hist_.col(q) += g - g_hist_.col(newest);
+    }
+    f_hist_.col(newest) = g - x;
+    g_hist_.col(newest) = g;
+  } else {
+    // Store f = g - x and g in the ring buffer.
+    f_hist_.col(history_head_) = g - x;
+    g_hist_.col(history_head_) = g;
+    newest = history_head_;
+    history_head_ = (history_head_ + 1) % slots;
+    history_ = std::min(history_ + 1, slots);
+  }
   const int m = history_ - 1;
   if (m < 1) return false;
 
@@ -999,7 +1060,11 @@ void SeparateAdjuster::RunIterations(const Network& network) {
   const bool anderson = accelerated && options_.anderson_depth > 0;
   double phi = Pass(false).phi;
   if (summary.history.empty()) summary.initial_phi = phi;
-  if (anderson) ResetAnderson();
+  if (anderson) {
+    StartAnderson();
+  } else {
+    carry_ready_ = false;
+  }
   // Accelerated, cameras with their own interior unknowns: a sweep that
   // raises phi (after Anderson's own fallback) is undone and taken again
   // with those unknowns held (poses and points only); they join again in
@@ -1116,6 +1181,8 @@ void SeparateAdjuster::RunIterations(const Network& network) {
   }
   summary.phi = phi;
   summary.time_us += Micros(start, Clock::now());
+  carry_ready_ = anderson && history_ >= 2 && std::isfinite(phi) &&
+                 summary.termination != Termination::kNumericalFailure;
 }
 
 bool SeparateAdjuster::ResectionFirstPays(double phi) {
@@ -1263,6 +1330,16 @@ const Solution& SeparateAdjuster::Solve(Network* network, std::span<const uint8_
 
   int used = n_observations_;
   int parameters = parameter_count_;
+  {
+    const bool masked = active.size() == static_cast<size_t>(n_observations_);
+    int changed = 0;
+    for (int o = 0; o < n_observations_; ++o) {
+      const uint8_t a = masked ? (active[o] != 0 ? 1 : 0) : 1;
+      changed += a != last_active_[o] ? 1 : 0;
+      last_active_[o] = a;
+    }
+    active_kept_ = 20 * changed <= n_observations_;
+  }
   if (active.size() == static_cast<size_t>(n_observations_)) {
     std::fill(active_rays_.begin(), active_rays_.end(), 0);
     std::fill(active_camera_obs_.begin(), active_camera_obs_.end(), 0);

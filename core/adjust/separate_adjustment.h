@@ -268,6 +268,8 @@ class SeparateAdjuster {
   void PackState(Eigen::VectorXd* x) const;
   void UnpackState(const Eigen::VectorXd& x);
   void ResetAnderson();
+  // Anderson's start in RunIterations: the carried history, else empty.
+  void StartAnderson();
   bool AndersonExtrapolate(const Eigen::VectorXd& x, const Eigen::VectorXd& g,
                            Eigen::VectorXd* next);
 
@@ -333,6 +335,14 @@ class SeparateAdjuster {
   int state_size_ = 0;
   int history_ = 0;  // number of stored (f, g) pairs
   int history_head_ = 0;
+  // The history at the end of the last solve may start the next one
+  // (anderson_carry_history); carried_: the next extrapolation joins it.
+  bool carry_ready_ = false;
+  bool carried_ = false;
+  // The observations active in the last solve; a solve whose active set
+  // differs in more than 5 % of them starts with an empty history.
+  std::vector<uint8_t> last_active_;
+  bool active_kept_ = false;
   Eigen::VectorXd x_, g_, next_, metric_;
   Eigen::MatrixXd f_hist_, g_hist_;  // state_size x (depth + 1), ring buffer
   std::vector<Eigen::Matrix3d> reference_rotation_;

@@ -20,6 +20,9 @@ Result<AdjustmentOptions> SolverOptions(const config::SolverConfig& solver) {
   options.phi_tolerance = solver.tolerance;
   options.outlier_threshold = solver.outlier_threshold;
   options.drop_outliers = solver.drop_outliers;
+  // Frame after frame through one adjuster: each solve starts from the
+  // last one's Anderson history (the sweep's slow modes barely change).
+  options.anderson_carry_history = true;
   if (Status s = options.Validate(); !s.ok()) return Error{"solver: " + s.message()};
   return options;
 }

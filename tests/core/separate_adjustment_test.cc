@@ -6,12 +6,15 @@
 
 #include <atomic>
 #include <cmath>
+#include <cstdio>
 #include <cstdlib>
 #include <random>
 #include <string>
 #include <vector>
 
 #include "core/adjust/adjustment.h"
+#include "core/camera/camera_model.h"
+#include "core/geometry/rotation.h"
 #include "core/sim/network_sim.h"
 #include "tests/support/allocation_counter.h"
 
@@ -47,10 +50,13 @@ TEST(AllocationCounter, SeesNewAndEigenAllocations) {
 }
 
 TEST(SeparateAdjuster, WarmSolvesAllocateNothing) {
-  for (Method method : {Method::kSeparate, Method::kAccelerated}) {
+  for (const auto& [method, carry] :
+       {std::pair{Method::kSeparate, false}, std::pair{Method::kAccelerated, false},
+        std::pair{Method::kAccelerated, true}}) {
     const SimulatedNetwork sim = Make(4, 100, SimDatum::kFixedControl, "warm");
     AdjustmentOptions options;
     options.method = method;
+    options.anderson_carry_history = carry;
     SeparateAdjuster adjuster(options);
     Network net = sim.network;
     ASSERT_TRUE(adjuster.Prepare(net).ok());
@@ -63,7 +69,8 @@ TEST(SeparateAdjuster, WarmSolvesAllocateNothing) {
       }
       test_support::AllocationScope allocations;
       const Solution& s = adjuster.Solve(&net);
-      EXPECT_EQ(allocations.count(), 0) << MethodName(method) << " frame " << frame;
+      EXPECT_EQ(allocations.count(), 0)
+          << MethodName(method) << " carry " << carry << " frame " << frame;
       EXPECT_TRUE(s.summary.converged);
     }
   }
@@ -359,6 +366,153 @@ TEST(SeparateAdjuster, SigmaPxIsAValueBetweenSolves) {
   for (size_t i = 0; i < a.points.size(); ++i) {
     EXPECT_LT((a.points[i].xyz - b.points[i].xyz).norm(), 1e-9) << i;
   }
+}
+
+// The next frame of a cell: the true targets (not the control) moved by
+// up to 0.05 mm, re-imaged with fresh noise of sigma_px, started from
+// `previous` (the last frame's solution).
+Network NextFrame(const SimulatedNetwork& sim, const Network& previous, uint64_t seed) {
+  std::mt19937_64 rng(seed);
+  std::normal_distribution<double> normal(0.0, 1.0);
+  Network moved = sim.truth;
+  for (Point& p : moved.points) {
+    if (!p.is_control) p.xyz += 0.05 * Eigen::Vector3d(normal(rng), normal(rng), normal(rng));
+  }
+  Network frame = previous;
+  for (Observation& o : frame.observations) {
+    const Camera& c = moved.cameras[o.camera];
+    const auto uv = Project(c.intrinsics, c.cam_from_world * moved.points[o.point].xyz);
+    EXPECT_TRUE(uv.has_value());
+    if (uv) o.uv = *uv + o.sigma_px.cwiseProduct(Eigen::Vector2d(normal(rng), normal(rng)));
+  }
+  return frame;
+}
+
+double BundleOptimum(Network network) {
+  AdjustmentOptions o;
+  o.method = Method::kBundle;
+  o.max_iterations = 100;
+  o.phi_tolerance = 1e-14;
+  o.compute_covariance = false;
+  auto solution = Adjust(&network, o);
+  EXPECT_TRUE(solution.ok());
+  return solution.ok() ? solution->summary.phi : 0.0;
+}
+
+// First sweep within 1e-6 of phi_opt (0: none).
+int SweepsToGap(const Summary& summary, double phi_opt) {
+  for (const IterationRecord& h : summary.history) {
+    if ((h.phi - phi_opt) / phi_opt <= 1e-6) return h.iteration;
+  }
+  return 0;
+}
+
+// Frame after frame through one adjuster, the Anderson history carried
+// from each solve into the next reaches the bundle adjustment's minimum of
+// every frame, in fewer sweeps than a fresh history (bench/README.md,
+// BM_WarmSequence: 4x100, 6 -> 4 sweeps a frame to 1e-6).
+TEST(SeparateAdjuster, CarriedHistoryReachesEachFramesMinimumInFewerSweeps) {
+  for (SimDatum datum : {SimDatum::kFree, SimDatum::kFixedControl, SimDatum::kWeightedControl}) {
+    const SimulatedNetwork sim = Make(4, 100, datum, "cold");
+    int total[2] = {0, 0};
+    for (bool carry : {false, true}) {
+      AdjustmentOptions options;
+      options.phi_tolerance = 1e-12;
+      options.max_iterations = 100;
+      options.compute_covariance = false;
+      options.anderson_carry_history = carry;
+      SeparateAdjuster adjuster(options);
+      Network net = sim.network;
+      ASSERT_TRUE(adjuster.Prepare(net).ok());
+      adjuster.Solve(&net);  // frame A, cold
+      for (int f = 0; f < 8; ++f) {
+        net = NextFrame(sim, net, 100 + f);
+        const double phi_opt = BundleOptimum(net);
+        const Solution& s = adjuster.Solve(&net);
+        ASSERT_TRUE(s.summary.converged) << DatumName(datum) << " carry " << carry << " " << f;
+        EXPECT_NEAR(s.summary.phi, phi_opt, 1e-9 * phi_opt) << DatumName(datum) << " " << f;
+        const int k = SweepsToGap(s.summary, phi_opt);
+        EXPECT_GT(k, 0) << DatumName(datum) << " carry " << carry << " frame " << f;
+        total[carry ? 1 : 0] += k;
+      }
+    }
+    std::printf("%s: sweeps to 1e-6 over 8 frames: %d fresh, %d carried\n",
+                std::string(DatumName(datum)).c_str(), total[0], total[1]);
+    EXPECT_LT(total[1], total[0]) << DatumName(datum);
+  }
+}
+
+// Where the last solve's history does not describe this one, the solve
+// starts with an empty history: exactly the solve of an adjuster that
+// never carries. Not carried across an active set changed by a camera
+// taken out, nor onto a camera turned by 0.06 rad (re-oriented), nor in a
+// network of weakly linked camera groups; carried otherwise (the control
+// case: the iterates differ).
+TEST(SeparateAdjuster, HistoryIsNotCarriedWhereItNoLongerApplies) {
+  const SimulatedNetwork sim = Make(4, 100, SimDatum::kFixedControl, "cold");
+  const size_t n = sim.network.observations.size();
+  enum Change { kNone, kCameraOut, kCameraTurned };
+  for (Change change : {kNone, kCameraOut, kCameraTurned}) {
+    std::vector<IterationRecord> history[2];
+    for (bool carry : {false, true}) {
+      AdjustmentOptions options;
+      options.compute_covariance = false;
+      options.anderson_carry_history = carry;
+      // The turned camera makes a far start: its own reset of the history
+      // (the resection first) would hide the rule under test.
+      options.resection_first_from_far_start = false;
+      SeparateAdjuster adjuster(options);
+      Network net = sim.network;
+      ASSERT_TRUE(adjuster.Prepare(net).ok());
+      adjuster.Solve(&net);  // cold: the cameras turn by degrees
+      net = NextFrame(sim, net, 6);
+      adjuster.Solve(&net);  // warm, not carried (turned): the history's reference here
+      net = NextFrame(sim, net, 7);
+      std::vector<uint8_t> active(n, 1);
+      if (change == kCameraOut) {
+        for (size_t o = 0; o < n; ++o) active[o] = net.observations[o].camera == 3 ? 0 : 1;
+      }
+      if (change == kCameraTurned) {
+        Camera& c = net.cameras[3];
+        ASSERT_FALSE(c.fixed);
+        c.cam_from_world.rotation =
+            RotationFromVector(Eigen::Vector3d(0.0, 0.06, 0.0)) * c.cam_from_world.rotation;
+      }
+      history[carry ? 1 : 0] = adjuster.Solve(&net, active).summary.history;
+    }
+    ASSERT_FALSE(history[0].empty());
+    bool same = history[0].size() == history[1].size();
+    for (size_t k = 0; same && k < history[0].size(); ++k) {
+      same = history[0][k].phi == history[1][k].phi;
+    }
+    EXPECT_EQ(same, change != kNone) << "change " << change;
+  }
+  SimOptions o;
+  o.cameras = 8;
+  o.points = 200;
+  o.layout = SimLayout::kRing;
+  o.datum = SimDatum::kFixedControl;
+  o.camera_groups = 2;
+  o.group_link_points = 4;
+  ASSERT_TRUE(ApplyStartPreset("cold", &o).ok());
+  const SimulatedNetwork groups = SimulateNetwork(o).value();
+  std::vector<IterationRecord> history[2];
+  for (bool carry : {false, true}) {
+    AdjustmentOptions options;
+    options.compute_covariance = false;
+    options.anderson_carry_history = carry;
+    SeparateAdjuster adjuster(options);
+    Network net = groups.network;
+    ASSERT_TRUE(adjuster.Prepare(net).ok());
+    ASSERT_EQ(adjuster.camera_link_groups(), 2);
+    for (int f = 0; f < 3; ++f) {
+      adjuster.Solve(&net);
+      net = NextFrame(groups, net, 20 + f);
+    }
+    history[carry ? 1 : 0] = adjuster.Solve(&net).summary.history;
+  }
+  ASSERT_EQ(history[0].size(), history[1].size());
+  for (size_t k = 0; k < history[0].size(); ++k) EXPECT_EQ(history[0][k].phi, history[1][k].phi);
 }
 
 }  // namespace
