@@ -431,8 +431,10 @@ void BM_WarmFrame(benchmark::State& state, SimDatum datum, bool by_sweeps, bool 
 //   not_reached      frames whose stopping rule stopped short of 1e-6
 //   to_gap_cpu_us    median over the frames of the thread CPU time of a
 //                    Solve() that stops at 1e-6 (max_iterations = k, on a
-//                    copy of the adjuster as it stood before the frame;
-//                    each frame's time the median of 15 such solves)
+//                    copy of the adjuster as it stood before the frame, the
+//                    copy assigned into the same object each time, as hot as
+//                    BM_WarmFrame's solves; each frame's time the median of
+//                    15 such solves)
 //   rule_cpu_us      median over the frames of the CPU time of the
 //                    pipeline's own Solve() (the stopping rule's sweeps)
 constexpr int kSequenceFrames = 15;
@@ -459,6 +461,10 @@ void BM_WarmSequence(benchmark::State& state, CaseKey key, bool carry, int depth
     Network net = sim.network;
     if (!adjuster.Prepare(net).ok()) Fail("prepare failed");
     adjuster.Solve(&net);  // frame A, cold
+    // Assigned, not constructed, per frame and solve: their memory is
+    // reused, so the timed solves run as hot as BM_WarmFrame's.
+    SeparateAdjuster before = adjuster, timed = adjuster;
+    Network copy = net;
     for (int f = 0; f < kSequenceFrames; ++f) {
       net = NextFrame(sim, cold_options, net, /*seed=*/2001 + f);
       const Network start = net;
@@ -466,7 +472,7 @@ void BM_WarmSequence(benchmark::State& state, CaseKey key, bool carry, int depth
       const double phi_opt = SolveToOptimum(&optimum);
       // The pipeline's solve, and the sweeps it took to 1e-6; then the time
       // of a solve that stops there, from the adjuster as it stood before.
-      const SeparateAdjuster before = adjuster;
+      before = adjuster;
       const double c0 = ThreadCpuSeconds();
       const Solution& s = adjuster.Solve(&net);
       rule_us.push_back((ThreadCpuSeconds() - c0) * 1e6);
@@ -478,9 +484,9 @@ void BM_WarmSequence(benchmark::State& state, CaseKey key, bool carry, int depth
       if (k > 0) {
         samples.clear();
         for (int r = 0; r < kSequenceTimings; ++r) {
-          SeparateAdjuster timed = before;  // (its history vector is not timed)
+          timed = before;
           if (!timed.SetOptions(stop_options).ok()) Fail("options");
-          Network copy = start;
+          copy = start;
           const double t0 = ThreadCpuSeconds();
           timed.Solve(&copy);
           samples.push_back((ThreadCpuSeconds() - t0) * 1e6);

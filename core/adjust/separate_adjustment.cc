@@ -1040,11 +1040,9 @@ bool SeparateAdjuster::AndersonExtrapolate(const Eigen::VectorXd& x, const Eigen
   // next = g - sum_q gamma_q (g_q - g_{q+1}), in this form: the
   // differences of nearby iterates are small and exact, whereas the
   // expanded sum_k c_k g_k loses digits to cancellation when gamma is large.
-  *next = g;
-  for (int q = 0; q < m; ++q) {
-    next->noalias() -= gamma[q] * (g_hist_.col(col(q)) - g_hist_.col(col(q + 1)));
-  }
-  return next->allFinite();
+  std::array<const double*, 17> c;
+  for (int q = 0; q <= m; ++q) c[q] = g_hist_.col(col(q)).data();
+  return sweep::AndersonCombine(g.data(), c.data(), gamma.data(), m, state_size_, next->data());
 }
 
 // --- Driver ----------------------------------------------------------------------

@@ -666,49 +666,86 @@ template bool InverseBlockFast<3>(const Mat<3>&, Mat<3>*);
 
 namespace {
 
-// AndersonSystem for a compile-time m (accumulators in registers, one pass).
-template <int kM>
-void AndersonSystemFixed(const double* const* f, const double* mu, int n, double* gram, int ld,
-                         double* rhs) {
-  constexpr int kPairs = kM * (kM + 1) / 2;
-  V acc[kPairs + kM];
+// AndersonSystem for a compile-time m, in passes over the state that each
+// keep their accumulators and differences in registers: a pass takes the
+// rows p in [kP0, kP1) of the Gram matrix (their pairs (p, q >= p) and
+// rhs(p)) and needs the differences d_q, q >= kP0. One pass for all rows
+// spills from m = 6 with 32 vector registers (m = 4 with 16): at m = 8 its
+// 44 accumulators and 8 differences took 13 % of a carried warm frame's
+// samples against 17 % for the sweep's pass. Each sum runs over the same
+// lanes in the same order as in one pass: the same result to the bit.
+constexpr int kVectorRegisters = W >= 8 ? 32 : 16;
+
+constexpr int AndersonTileRegisters(int m, int p0, int p1) {
+  int accumulators = 0;
+  for (int p = p0; p < p1; ++p) accumulators += m - p + 1;  // pairs (p, q >= p), rhs(p)
+  return accumulators + (m - p0) + 3;                       // + d_q, w, e, the next column
+}
+
+constexpr int AndersonTileEnd(int m, int p0) {
+  int p1 = p0 + 1;
+  while (p1 < m && AndersonTileRegisters(m, p0, p1 + 1) <= kVectorRegisters) ++p1;
+  return p1;
+}
+
+template <int kM, int kP0, int kP1>
+void AndersonTile(const double* const* f, const double* mu, int n, double* gram, int ld,
+                  double* rhs) {
+  constexpr int kPairs = [] {
+    int pairs = 0;
+    for (int p = kP0; p < kP1; ++p) pairs += kM - p;
+    return pairs;
+  }();
+  constexpr int kRows = kP1 - kP0;
+  constexpr int kD = kM - kP0;  // d_q for q = kP0 .. kM - 1
+  V acc[kPairs + kRows];
   for (V& a : acc) a = Zero();
   const int vector_end = n - n % W;
-  const auto step = [&](auto load, int i) {
-    const V w = load(mu + i);
-    V fk = load(f[0] + i);
-    const V e = w * fk;
-    V d[kM];
-    for (int q = 0; q < kM; ++q) {
-      const V next = load(f[q + 1] + i);
+  for (int i = 0; i < vector_end; i += W) {
+    const V w = Load(mu + i);
+    const V e = w * Load(f[0] + i);
+    V d[kD];
+    V fk = Load(f[kP0] + i);
+    for (int q = 0; q < kD; ++q) {
+      const V next = Load(f[kP0 + q + 1] + i);
       d[q] = w * (fk - next);
       fk = next;
     }
     int k = 0;
-    for (int p = 0; p < kM; ++p) {
-      for (int q = p; q < kM; ++q, ++k) acc[k] = Fma(d[p], d[q], acc[k]);
+    for (int p = 0; p < kRows; ++p) {
+      for (int q = p; q < kD; ++q, ++k) acc[k] = Fma(d[p], d[q], acc[k]);
       acc[kPairs + p] = Fma(d[p], e, acc[kPairs + p]);
     }
-  };
-  for (int i = 0; i < vector_end; i += W) step([](const double* p) { return Load(p); }, i);
-  double sums[kPairs + kM];
-  for (int k = 0; k < kPairs + kM; ++k) sums[k] = Sum(acc[k]);
+  }
+  double sums[kPairs + kRows];
+  for (int k = 0; k < kPairs + kRows; ++k) sums[k] = Sum(acc[k]);
   for (int i = vector_end; i < n; ++i) {  // the tail, scalar
     const double w = mu[i];
-    double d[kM + 1];
-    for (int q = 0; q <= kM; ++q) d[q] = f[q][i];
-    const double e = w * d[0];
-    for (int q = 0; q < kM; ++q) d[q] = w * (d[q] - d[q + 1]);
+    const double e = w * f[0][i];
+    double d[kD];
+    for (int q = 0; q < kD; ++q) d[q] = w * (f[kP0 + q][i] - f[kP0 + q + 1][i]);
     int k = 0;
-    for (int p = 0; p < kM; ++p) {
-      for (int q = p; q < kM; ++q, ++k) sums[k] += d[p] * d[q];
+    for (int p = 0; p < kRows; ++p) {
+      for (int q = p; q < kD; ++q, ++k) sums[k] += d[p] * d[q];
       sums[kPairs + p] += d[p] * e;
     }
   }
   int k = 0;
-  for (int p = 0; p < kM; ++p) {
-    for (int q = p; q < kM; ++q, ++k) gram[p + q * ld] = gram[q + p * ld] = sums[k];
-    rhs[p] = sums[kPairs + p];
+  for (int p = 0; p < kRows; ++p) {
+    for (int q = p; q < kD; ++q, ++k) {
+      gram[(kP0 + p) + (kP0 + q) * ld] = gram[(kP0 + q) + (kP0 + p) * ld] = sums[k];
+    }
+    rhs[kP0 + p] = sums[kPairs + p];
+  }
+}
+
+template <int kM, int kP0 = 0>
+void AndersonSystemFixed(const double* const* f, const double* mu, int n, double* gram, int ld,
+                         double* rhs) {
+  if constexpr (kP0 < kM) {
+    constexpr int kP1 = AndersonTileEnd(kM, kP0);
+    AndersonTile<kM, kP0, kP1>(f, mu, n, gram, ld, rhs);
+    AndersonSystemFixed<kM, kP1>(f, mu, n, gram, ld, rhs);
   }
 }
 
@@ -723,6 +760,26 @@ void AndersonSystemDispatch(std::integer_sequence<int, kM...>, const double* con
 void AndersonSystem(const double* const* f, int m, const double* mu, int n, double* gram, int ld,
                     double* rhs) {
   AndersonSystemDispatch(std::make_integer_sequence<int, 16>{}, f, m, mu, n, gram, ld, rhs);
+}
+
+bool AndersonCombine(const double* g, const double* const* c, const double* gamma, int m, int n,
+                     double* out) {
+  const int vector_end = n - n % W;
+  V bad = Zero();  // 0 * x: 0 where x is finite, NaN where not
+  for (int i = 0; i < vector_end; i += W) {
+    V v = Load(g + i);
+    for (int q = 0; q < m; ++q) v = v - Set(gamma[q]) * (Load(c[q] + i) - Load(c[q + 1] + i));
+    Store(out + i, v);
+    bad = bad + Zero() * v;
+  }
+  double check = Sum(bad);
+  for (int i = vector_end; i < n; ++i) {
+    double v = g[i];
+    for (int q = 0; q < m; ++q) v -= gamma[q] * (c[q][i] - c[q + 1][i]);
+    out[i] = v;
+    check += 0.0 * v;
+  }
+  return check == 0.0;
 }
 
 // --- Camera parameters ------------------------------------------------------------

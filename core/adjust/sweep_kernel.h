@@ -180,6 +180,12 @@ bool InverseBlockFast(const Eigen::Matrix<double, N, N>& n, Eigen::Matrix<double
 // dimension ld, both triangles) and rhs(p) = d_p . e; 1 <= m <= 16.
 void AndersonSystem(const double* const* f, int m, const double* mu, int n, double* gram, int ld,
                     double* rhs);
+// Anderson's extrapolation in one pass: out = g - sum_q gamma[q] (c[q] -
+// c[q + 1]) (q < m, the columns newest first; the difference form, whose
+// small differences of nearby iterates are exact); false when a result is
+// not finite.
+bool AndersonCombine(const double* g, const double* const* c, const double* gamma, int m, int n,
+                     double* out);
 
 enum class CameraKind : uint8_t { kPinhole, kOpenCv, kOpenCvAdjusted, kPhotogrammetric };
 

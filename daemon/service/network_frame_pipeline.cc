@@ -21,8 +21,12 @@ Result<AdjustmentOptions> SolverOptions(const config::SolverConfig& solver) {
   options.outlier_threshold = solver.outlier_threshold;
   options.drop_outliers = solver.drop_outliers;
   // Frame after frame through one adjuster: each solve starts from the
-  // last one's Anderson history (the sweep's slow modes barely change).
+  // last one's Anderson history (the sweep's slow modes barely change),
+  // with the deeper memory that a carried history repays (4 cameras x 100
+  // targets: 3 sweeps to 1e-6 a frame at depth 8, 4 at the default 5;
+  // bench/README.md, BM_WarmSequence).
   options.anderson_carry_history = true;
+  options.anderson_depth = 8;
   if (Status s = options.Validate(); !s.ok()) return Error{"solver: " + s.message()};
   return options;
 }

@@ -1672,6 +1672,39 @@ TEST(SweepKernel, AndersonSystemMatchesTheDotProducts) {
   }
 }
 
+// The one-pass extrapolation against its formula, every history length, tails;
+// a non-finite result anywhere is reported.
+TEST(SweepKernel, AndersonCombineMatchesTheDifferenceForm) {
+  std::mt19937_64 rng(6);
+  std::normal_distribution<double> normal;
+  for (const int n : {1, 7, 333}) {
+    for (int m = 1; m <= 16; ++m) {
+      Eigen::MatrixXd c(n, m + 1);
+      Eigen::VectorXd g(n), gamma(m);
+      for (int i = 0; i < n; ++i) {
+        g[i] = normal(rng);
+        for (int k = 0; k <= m; ++k) c(i, k) = normal(rng);
+      }
+      for (int q = 0; q < m; ++q) gamma[q] = 3.0 * normal(rng);
+      std::vector<const double*> cc(m + 1);
+      for (int k = 0; k <= m; ++k) cc[k] = c.col(k).data();
+      Eigen::VectorXd out = Eigen::VectorXd::Constant(n, std::nan(""));
+      ASSERT_TRUE(sweep::AndersonCombine(g.data(), cc.data(), gamma.data(), m, n, out.data()));
+      Eigen::VectorXd ref = g;
+      for (int q = 0; q < m; ++q) ref -= gamma[q] * (c.col(q) - c.col(q + 1));
+      EXPECT_LE((out - ref).cwiseAbs().maxCoeff(), 1e-13 * (1.0 + ref.cwiseAbs().maxCoeff()))
+          << n << " " << m;
+      for (const double bad : {std::numeric_limits<double>::infinity(), std::nan("")}) {
+        const int at = static_cast<int>(rng() % static_cast<uint64_t>(n));
+        c(at, m) = bad;
+        EXPECT_FALSE(sweep::AndersonCombine(g.data(), cc.data(), gamma.data(), m, n, out.data()))
+            << n << " " << m << " at " << at;
+        c(at, m) = 0.0;
+      }
+    }
+  }
+}
+
 TEST(SweepKernel, SolveDoesNotAllocate) {
   SimOptions o = Base(6, 120, "warm");
   o.datum = SimDatum::kWeightedControl;
