@@ -562,18 +562,21 @@ void RegisterAll() {
       }
     }
   }
+  const auto register_sequence = [](const CaseKey& key) {
+    for (const auto& [carry, depth] :
+         {std::pair{false, 5}, std::pair{true, 5}, std::pair{false, 8}, std::pair{true, 8}}) {
+      const std::string name = "BM_WarmSequence/" + CaseName(key) + "/carry" + (carry ? "1" : "0") +
+                               "/depth" + std::to_string(depth);
+      benchmark::RegisterBenchmark(name.c_str(), BM_WarmSequence, key, carry, depth)
+          ->Iterations(1)
+          ->Unit(benchmark::kMillisecond);
+    }
+  };
   for (CaseKey key : {CaseKey{SimDatum::kFree, 4, 100, 1.0}, CaseKey{SimDatum::kFree, 8, 1000, 0.5},
                       CaseKey{SimDatum::kFree, 16, 5000, 1.0}}) {
     for (SimDatum datum : datums) {
       key.datum = datum;
-      for (const auto& [carry, depth] :
-           {std::pair{false, 5}, std::pair{true, 5}, std::pair{false, 8}, std::pair{true, 8}}) {
-        const std::string name = "BM_WarmSequence/" + CaseName(key) + "/carry" +
-                                 (carry ? "1" : "0") + "/depth" + std::to_string(depth);
-        benchmark::RegisterBenchmark(name.c_str(), BM_WarmSequence, key, carry, depth)
-            ->Iterations(1)
-            ->Unit(benchmark::kMillisecond);
-      }
+      register_sequence(key);
     }
   }
   for (const GroupCase& gc : {GroupCase{8, 400, 2, 3}, GroupCase{16, 1000, 4, 3}}) {
@@ -584,14 +587,8 @@ void RegisterAll() {
       key.camera_groups = gc.groups;
       key.link_points = gc.link;
       key.control_group = control_group;
-      for (const auto& [carry, depth] :
-           {std::pair{false, 5}, std::pair{true, 5}, std::pair{false, 8}, std::pair{true, 8}}) {
-        const std::string name = "BM_WarmSequence/" + CaseName(key) + "/carry" +
-                                 (carry ? "1" : "0") + "/depth" + std::to_string(depth);
-        benchmark::RegisterBenchmark(name.c_str(), BM_WarmSequence, key, carry, depth)
-            ->Iterations(1)
-            ->Unit(benchmark::kMillisecond);
-      }
+      // Not carried with weakly linked groups: carry1 runs as carry0.
+      register_sequence(key);
     }
   }
   for (SimDatum datum : datums) {

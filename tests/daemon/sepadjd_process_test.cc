@@ -19,6 +19,7 @@
 #include <fstream>
 #include <iterator>
 #include <map>
+#include <memory>
 #include <nlohmann/json.hpp>
 #include <optional>
 #include <sstream>
@@ -391,6 +392,29 @@ TEST_F(SepadjdTest, CameraThatStopsIsReportedLostOthersMeasureItComesBack) {
   EXPECT_GE(measured, targets * 97 / 100) << measured << " of " << targets;
 }
 
+// What an integrator's controller sees: `sepadj listen` on the status
+// topic of domain 86 (the loopback profile), started before the daemon so
+// that it has joined when the first status is posted.
+std::unique_ptr<ChildProcess> ListenToStatus() {
+  ::setenv("CYCLONEDDS_URI",
+           ("file://" + std::string(SEPADJ_SOURCE_DIR) + "/config/cyclonedds-loopback.xml").c_str(),
+           1);
+  auto listen = std::make_unique<ChildProcess>(
+      std::vector<std::string>{SEPADJ_CLI, "listen", "--domain", "86", "--prefix", "sepadj_",
+                               "--topic", "status", "--format", "jsonl", "--timeout", "120"});
+  std::this_thread::sleep_for(std::chrono::milliseconds(500));
+  return listen;
+}
+
+// The status lines it heard, up to the daemon's STOPPING status.
+std::vector<std::string> StatusesUntilStopping(ChildProcess* listen) {
+  std::string heard = listen->ReadUntil("\"state\":\"stopping\"", 20'000);
+  listen->Kill();
+  heard += listen->ReadAll();
+  listen->Wait();
+  return SplitLines(heard);
+}
+
 TEST_F(SepadjdTest, RecordingThatEndsEarlyIsNotALostCamera) {
   // At 10 Hz, cam3's recording ends after frame set 19, the others' after
   // 59: cam3's source reports the end of its recording. That is not a
@@ -412,12 +436,7 @@ TEST_F(SepadjdTest, RecordingThatEndsEarlyIsNotALostCamera) {
           "outputs:\n  dds:\n    domain: 86\n    profile: " SEPADJ_SOURCE_DIR
           "/config/cyclonedds-loopback.xml\n  results_file: " +
           results.string() + "\n");
-  ::setenv("CYCLONEDDS_URI",
-           ("file://" + std::string(SEPADJ_SOURCE_DIR) + "/config/cyclonedds-loopback.xml").c_str(),
-           1);
-  ChildProcess listen({SEPADJ_CLI, "listen", "--domain", "86", "--prefix", "sepadj_", "--topic",
-                       "status", "--format", "jsonl", "--timeout", "120"});
-  std::this_thread::sleep_for(std::chrono::milliseconds(500));  // let it join first
+  const std::unique_ptr<ChildProcess> listen = ListenToStatus();
   NotifySocket notify(dir_ / "notify");
   ASSERT_TRUE(notify.bound());
   const auto process = StartUnderNotify({SEPADJD, "--config", config.string()}, dir_ / "notify");
@@ -433,11 +452,7 @@ TEST_F(SepadjdTest, RecordingThatEndsEarlyIsNotALostCamera) {
     EXPECT_EQ(m.find("camera lost"), std::string::npos) << m;
   }
 
-  std::string heard = listen.ReadUntil("\"state\":\"stopping\"", 20'000);
-  listen.Kill();
-  heard += listen.ReadAll();
-  listen.Wait();
-  const std::vector<std::string> statuses = SplitLines(heard);
+  const std::vector<std::string> statuses = StatusesUntilStopping(listen.get());
   int cam3_ended = 0;
   for (const std::string& line : statuses) {
     const nlohmann::json s = nlohmann::json::parse(line);
@@ -458,7 +473,7 @@ TEST_F(SepadjdTest, RecordingThatEndsEarlyIsNotALostCamera) {
     }
   }
   // The others deliver 4 s after cam3's end; a status every second.
-  EXPECT_GE(cam3_ended, 2) << heard;
+  EXPECT_GE(cam3_ended, 2) << statuses.size() << " statuses";
 
   const std::vector<std::string> lines = SplitLines(ReadFile(results));
   ASSERT_EQ(lines.size(), 60u);
@@ -497,13 +512,7 @@ TEST_F(SepadjdTest, CameraThatNoLongerFitsIsReportedOutOfTheNetwork) {
     const std::string out = sim.ReadAll();
     ASSERT_EQ(sim.Wait(), 0) << out;
   }
-  // What an integrator's controller sees: the DDS status topic.
-  ::setenv("CYCLONEDDS_URI",
-           ("file://" + std::string(SEPADJ_SOURCE_DIR) + "/config/cyclonedds-loopback.xml").c_str(),
-           1);
-  ChildProcess listen({SEPADJ_CLI, "listen", "--domain", "86", "--prefix", "sepadj_", "--topic",
-                       "status", "--format", "jsonl", "--timeout", "120"});
-  std::this_thread::sleep_for(std::chrono::milliseconds(500));  // let it join first
+  const std::unique_ptr<ChildProcess> listen = ListenToStatus();
   NotifySocket notify(dir_ / "notify");
   ASSERT_TRUE(notify.bound());
   const auto process = StartUnderNotify(
@@ -522,11 +531,7 @@ TEST_F(SepadjdTest, CameraThatNoLongerFitsIsReportedOutOfTheNetwork) {
   }
   // Every status from the first set on: DEGRADED, cam3 delivering (ok) but
   // not in the network, the other four in it; the last one is STOPPING.
-  std::string heard = listen.ReadUntil("\"state\":\"stopping\"", 20'000);
-  listen.Kill();
-  heard += listen.ReadAll();
-  listen.Wait();
-  const std::vector<std::string> statuses = SplitLines(heard);
+  const std::vector<std::string> statuses = StatusesUntilStopping(listen.get());
   int degraded = 0;
   for (const std::string& line : statuses) {
     const nlohmann::json s = nlohmann::json::parse(line);
