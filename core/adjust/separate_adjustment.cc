@@ -1179,8 +1179,10 @@ void SeparateAdjuster::RunIterations(const Network& network) {
   }
   summary.phi = phi;
   summary.time_us += Micros(start, Clock::now());
-  carry_ready_ = anderson && history_ >= 2 && std::isfinite(phi) &&
-                 summary.termination != Termination::kNumericalFailure;
+  // Only with the option on: then the next Solve has compared its active
+  // observations with this one's.
+  carry_ready_ = options_.anderson_carry_history && anderson && history_ >= 2 &&
+                 std::isfinite(phi) && summary.termination != Termination::kNumericalFailure;
 }
 
 bool SeparateAdjuster::ResectionFirstPays(double phi) {
@@ -1328,7 +1330,7 @@ const Solution& SeparateAdjuster::Solve(Network* network, std::span<const uint8_
 
   int used = n_observations_;
   int parameters = parameter_count_;
-  {
+  if (options_.anderson_carry_history) {  // (RunIterations: no carry without it)
     const bool masked = active.size() == static_cast<size_t>(n_observations_);
     int changed = 0;
     for (int o = 0; o < n_observations_; ++o) {

@@ -259,7 +259,7 @@ int Run(const Args& args) {
         const size_t ended_count = static_cast<size_t>(
             std::count_if(counters.begin(), counters.end(), [](const auto& c) { return c.ended; }));
         const bool all_ended = ended_count == counters.size();
-        int lost = 0, out = 0, ended = 0;
+        int lost = 0, out = 0;
         for (size_t j = 0; j < counters.size(); ++j) {
           status.cameras[j].ok = sound(j);
           status.cameras[j].frames = counters[j].frames;
@@ -279,12 +279,13 @@ int Run(const Args& args) {
                                 : ", ") +
                       status.cameras[j].camera_id;
         }
+        const char* separator = "; recording ended: ";
         for (size_t j = 0; j < counters.size(); ++j) {
           if (!counters[j].ended) continue;
-          ++ended;
-          *message += (ended == 1 ? "; recording ended: " : ", ") + status.cameras[j].camera_id;
+          *message += separator + status.cameras[j].camera_id;
+          separator = ", ";
         }
-        if (ready && (lost + out > 0 || (ended > 0 && !all_ended))) {
+        if (ready && (lost + out > 0 || (ended_count > 0 && !all_ended))) {
           state = output::DaemonState::kDegraded;
         }
       } else {

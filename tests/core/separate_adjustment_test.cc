@@ -442,6 +442,15 @@ TEST(SeparateAdjuster, CarriedHistoryReachesEachFramesMinimumInFewerSweeps) {
   }
 }
 
+// The same phi after every sweep, to the bit.
+bool SameIterates(const std::vector<IterationRecord>& a, const std::vector<IterationRecord>& b) {
+  if (a.size() != b.size()) return false;
+  for (size_t k = 0; k < a.size(); ++k) {
+    if (a[k].phi != b[k].phi) return false;
+  }
+  return true;
+}
+
 // Where the last solve's history does not describe this one, the solve
 // starts with an empty history: exactly the solve of an adjuster that
 // never carries. Not carried across an active set changed by a camera
@@ -481,11 +490,7 @@ TEST(SeparateAdjuster, HistoryIsNotCarriedWhereItNoLongerApplies) {
       history[carry ? 1 : 0] = adjuster.Solve(&net, active).summary.history;
     }
     ASSERT_FALSE(history[0].empty());
-    bool same = history[0].size() == history[1].size();
-    for (size_t k = 0; same && k < history[0].size(); ++k) {
-      same = history[0][k].phi == history[1][k].phi;
-    }
-    EXPECT_EQ(same, change != kNone) << "change " << change;
+    EXPECT_EQ(SameIterates(history[0], history[1]), change != kNone) << "change " << change;
   }
   SimOptions o;
   o.cameras = 8;
@@ -511,8 +516,7 @@ TEST(SeparateAdjuster, HistoryIsNotCarriedWhereItNoLongerApplies) {
     }
     history[carry ? 1 : 0] = adjuster.Solve(&net).summary.history;
   }
-  ASSERT_EQ(history[0].size(), history[1].size());
-  for (size_t k = 0; k < history[0].size(); ++k) EXPECT_EQ(history[0][k].phi, history[1][k].phi);
+  EXPECT_TRUE(SameIterates(history[0], history[1]));
 }
 
 }  // namespace
