@@ -20,13 +20,10 @@ Result<AdjustmentOptions> SolverOptions(const config::SolverConfig& solver) {
   options.phi_tolerance = solver.tolerance;
   options.outlier_threshold = solver.outlier_threshold;
   options.drop_outliers = solver.drop_outliers;
-  // Frame after frame through one adjuster: each solve starts from the
-  // last one's Anderson history (the sweep's slow modes barely change),
-  // with the deeper memory that a carried history repays (4 cameras x 100
-  // targets: 3 sweeps to 1e-6 a frame at depth 8, 4 at the default 5;
-  // bench/README.md, BM_WarmSequence).
-  options.anderson_carry_history = true;
-  options.anderson_depth = 8;
+  // (anderson_carry_history stays off here: on the demo cell it saved a
+  // sweep a set but no measurable time, and one ASan run under load of the
+  // replay test with new targets measured 0.29 mm RMS against < 0.05 with
+  // it on, not understood yet; NOTES.md.)
   if (Status s = options.Validate(); !s.ok()) return Error{"solver: " + s.message()};
   return options;
 }
