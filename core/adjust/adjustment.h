@@ -51,9 +51,9 @@ struct AdjustmentOptions {
   // failure, a camera turned by more than 0.05 rad since the last solve
   // began (re-oriented), into a solve whose active observations differ from
   // the last solve's in more than 5 % of them (a camera taken out), or with
-  // weakly linked camera groups (measured slower there). Off here,
+  // weakly linked camera groups (measured slower there). Off by default,
   // so that offline solves do not depend on what the adjuster solved
-  // before; the daemon's pipelines turn it on (service::SolverOptions).
+  // before; the daemon's pipelines leave it off for now (NOTES.md).
   bool anderson_carry_history = false;
   bool similarity_correction = true;
   // The similarity correction holds weighted control points where they are
