@@ -26,7 +26,7 @@ inline constexpr uint32_t kTargetOutlierRays = 0x8;
 inline constexpr uint32_t kTargetControl = 0x10;
 // FrameOutput::flags (sepadj.idl's kFrame*).
 inline constexpr uint32_t kFrameCameraMissing = 0x1;
-inline constexpr uint32_t kFrameNotConverged = 0x2;
+inline constexpr uint32_t kFrameNotConverged = 0x2;  // iterations 0: nothing measured
 inline constexpr uint32_t kFrameDegenerate = 0x4;
 
 struct TargetOutput {

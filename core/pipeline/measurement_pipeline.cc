@@ -570,7 +570,12 @@ const output::FrameOutput& MeasurementPipeline::Measure(Clock0 t0, Clock0 t1,
   const double budget_us = options_.adjustment.time_budget_us;  // 0: none
   adjuster_.SetTimeBudget(budget_us);
   const Solution* solved = &adjuster_.Solve(&network_, active_);
-  int misfits = options_.bump.enabled ? JudgeResiduals(*solved, true) : kResidualsFit;
+  // The budget can end the solve before its first iteration (the thread
+  // was preempted, the frame set came late): its residuals are those of
+  // the prediction, so they are not judged, and nothing of the set is
+  // measured (below).
+  bool unsolved = solved->summary.iterations == 0;
+  int misfits = options_.bump.enabled && !unsolved ? JudgeResiduals(*solved, true) : kResidualsFit;
   // What is left of the frame's solver budget, for the solves below.
   auto budget_left = [&] { return budget_us - Micros(t2, Clock::now()); };
   auto budget_rest = [&] { return budget_us > 0 ? std::max(budget_left(), 1.0) : 0.0; };
@@ -580,8 +585,10 @@ const output::FrameOutput& MeasurementPipeline::Measure(Clock0 t0, Clock0 t1,
     search_all_ = residual_reference_;
     std::fill(search_level_.begin(), search_level_.end(), -1.0);
   }
-  if (search_active_ && misfits != kResidualsSuspect) search_active_ = false;  // fits again
-  if (search_active_) {
+  if (search_active_ && misfits != kResidualsSuspect && !unsolved) {
+    search_active_ = false;  // fits again
+  }
+  if (search_active_ && !unsolved) {
     // A solve without each judged camera in turn, then the frame's own
     // solve again, within the budget: as many of them in this frame set as
     // can each have the time the first solve took, the rest in the next
@@ -634,6 +641,7 @@ const output::FrameOutput& MeasurementPipeline::Measure(Clock0 t0, Clock0 t1,
     JudgeResiduals(*solved, false);
   }
   const Solution& s = *solved;
+  unsolved = s.summary.iterations == 0;  // (a solve again, with what was left)
   for (int j = 0; j < n_cameras; ++j) {  // a bumped camera keeps its (lost) pose
     if (bumped_[j]) network_.cameras[j].cam_from_world = previous_pose_[j];
   }
@@ -650,9 +658,9 @@ const output::FrameOutput& MeasurementPipeline::Measure(Clock0 t0, Clock0 t1,
   f.targets.resize(points_);  // within the reserved capacity
   solution_output_.Fill(network_, s, &f);
   if (!s.summary.converged) f.flags |= output::kFrameNotConverged;
-  if (failed || cameras_used < 2) {
+  if (failed || cameras_used < 2 || unsolved) {
     // Nothing of this frame set is a measurement: keep the last state.
-    f.flags |= output::kFrameDegenerate;
+    if (failed || cameras_used < 2) f.flags |= output::kFrameDegenerate;
     RestoreStateBeforeSolve();
     for (output::TargetOutput& t : f.targets) {
       if (!(t.flags & output::kTargetMeasured)) continue;
@@ -667,9 +675,10 @@ const output::FrameOutput& MeasurementPipeline::Measure(Clock0 t0, Clock0 t1,
     if (!live_[i]) continue;
     const bool measured = (f.targets[i].flags & output::kTargetMeasured) != 0;
     const bool slot = i >= cell_points_;
-    if (slot && !confirmed_[i] && last_seen_[i] < frame_count_) {
+    if (slot && !confirmed_[i] && last_seen_[i] < frame_count_ && !unsolved) {
       // Tentative: acquired in the last frame set; confirmed when measured
-      // again now, else freed at once (a chance alignment of glints).
+      // again now, else freed at once (a chance alignment of glints). Not
+      // judged by a set that was not solved: it waits for the next.
       if (measured) {
         confirmed_[i] = 1;
       } else {

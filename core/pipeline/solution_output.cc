@@ -37,6 +37,10 @@ void SolutionOutput::Fill(const Network& network, const Solution& s,
     if (os.outlier) point_outlier_[p] = 1;
   }
   output::FrameOutput& f = *frame;
+  // A solve that the budget ended before its first iteration has the
+  // starting values (the last frame's solution): nothing of this frame is
+  // measured, and the frame says so (not converged).
+  const bool solved = s.summary.iterations > 0;
   for (size_t i = 0; i < network.points.size(); ++i) {
     const Point& point = network.points[i];
     const PointSolution& ps = s.points[i];
@@ -57,7 +61,7 @@ void SolutionOutput::Fill(const Network& network, const Solution& s,
     const bool finite = point.xyz.allFinite() && ps.covariance.allFinite();
     if (rays < 2) t.flags |= output::kTargetTooFewRays;
     if (ps.flagged || !finite) t.flags |= output::kTargetIllConditioned;
-    if (rays >= 2 && !ps.flagged && finite) {
+    if (rays >= 2 && !ps.flagged && finite && solved) {
       t.flags |= output::kTargetMeasured;
       t.xyz = point.xyz;
       t.covariance = ps.covariance;

@@ -3,7 +3,9 @@
 // with its precision. Shared by the camera pipeline and the daemon's
 // network-file bridge, so that both report a target the same way:
 //   - measured (kTargetMeasured, xyz and covariance) only with >= 2 used
-//     rays, not flagged and finite; otherwise xyz and covariance are zero
+//     rays, not flagged and finite, from a solve that did at least one
+//     iteration (one the time budget ended before that has only the
+//     starting values); otherwise xyz and covariance are zero
 //     and the flags say why (kTargetTooFewRays, kTargetIllConditioned) —
 //     never a number pretending to be a measurement;
 //   - a fixed control point is part of the datum: its control value, zero

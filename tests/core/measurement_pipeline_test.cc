@@ -143,6 +143,46 @@ TEST(MeasurementPipeline, MissingCameraAndSingleRayTargetsAreFlagged) {
   }
 }
 
+// A frame set whose solve the budget ends before its first iteration (the
+// thread preempted past the budget; here a budget of 1 ns) has only the
+// last set's solution: published not converged, nothing measured, no
+// camera judged from its residuals; the next set with time is measured.
+TEST(MeasurementPipeline, SetTheBudgetEndedBeforeItsFirstIterationMeasuresNothing) {
+  const Cell cell = MakeCell();
+  PipelineOptions o = Options();
+  auto pipeline = MakePipeline(cell, o);
+  const FrameSetImages f0 = RenderCell(cell, 0, 11);
+  ASSERT_TRUE(pipeline->Process(Images(f0), 0, 0).solver.converged);
+  o.adjustment.time_budget_us = 1e-3;
+  ASSERT_TRUE(pipeline->SetAdjustmentOptions(o.adjustment).ok());
+  for (int k = 1; k <= 3; ++k) {  // the part moves ~1 mm a set
+    const FrameSetImages f = RenderCell(cell, k, 11 + k);
+    const output::FrameOutput& cut = pipeline->Process(Images(f), k, 0);
+    EXPECT_EQ(cut.solver.iterations, 0u) << k;
+    EXPECT_TRUE(cut.flags & output::kFrameNotConverged) << k;
+    EXPECT_FALSE(cut.flags & output::kFrameDegenerate) << k;
+    ASSERT_EQ(cut.targets.size(), cell.targets.size());
+    for (const output::TargetOutput& t : cut.targets) {
+      if (t.flags & output::kTargetControl) continue;
+      EXPECT_FALSE(t.flags & output::kTargetMeasured) << t.id << " set " << k;
+      EXPECT_TRUE(t.xyz.isZero()) << t.id;
+      EXPECT_TRUE(t.covariance.isZero()) << t.id;
+    }
+    for (int j = 0; j < 4; ++j) EXPECT_TRUE(pipeline->camera_used(j)) << j << " set " << k;
+  }
+  o.adjustment.time_budget_us = 0;
+  ASSERT_TRUE(pipeline->SetAdjustmentOptions(o.adjustment).ok());
+  const FrameSetImages f4 = RenderCell(cell, 4, 15);
+  const output::FrameOutput& back = pipeline->Process(Images(f4), 4, 0);
+  EXPECT_TRUE(back.solver.converged);
+  EXPECT_EQ(back.flags, 0u);
+  for (size_t t = 0; t < back.targets.size(); ++t) {
+    if (cell.targets[t].control) continue;
+    ASSERT_TRUE(back.targets[t].flags & output::kTargetMeasured) << t;
+    EXPECT_LT((back.targets[t].xyz - f4.truth[t]).norm(), 0.1) << t;
+  }
+}
+
 TEST(MeasurementPipeline, SteadyStateAllocatesNothing) {
   const Cell cell = MakeCell();
   auto pipeline = MakePipeline(cell, Options());

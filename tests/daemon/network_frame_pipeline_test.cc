@@ -106,6 +106,22 @@ TEST_F(NetworkFramePipelineTest, BudgetEndsTheSolveAndFlagsTheFrame) {
   EXPECT_EQ(f.solver.iterations, 1u);
   EXPECT_EQ(f.flags & output::kFrameNotConverged, output::kFrameNotConverged);
   EXPECT_GT(f.solver.max_correction, 0);
+  for (const output::TargetOutput& t : f.targets) {
+    if (!(t.flags & output::kTargetControl)) EXPECT_TRUE(t.flags & output::kTargetMeasured) << t.id;
+  }
+  // A budget gone before the first iteration (1 ns): the starting values
+  // only, so no target is reported measured.
+  solver.max_iterations = 50;
+  solver.time_budget_us = 1e-3;
+  ASSERT_TRUE((*p)->SetSolver(solver).ok());
+  const output::FrameOutput& cut = (*p)->SolveFrame(2, 0);
+  EXPECT_EQ(cut.solver.iterations, 0u);
+  EXPECT_EQ(cut.flags & output::kFrameNotConverged, output::kFrameNotConverged);
+  ASSERT_EQ(cut.targets.size(), 80u);
+  for (const output::TargetOutput& t : cut.targets) {
+    EXPECT_EQ(t.flags & output::kTargetMeasured, 0u) << t.id;
+    if (!(t.flags & output::kTargetControl)) EXPECT_TRUE(t.xyz.isZero()) << t.id;
+  }
 }
 
 TEST(SolverOptions, BundleIsNotRealTime) {

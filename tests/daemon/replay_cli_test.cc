@@ -128,6 +128,13 @@ TEST_F(ReplayCliTest, ScoresListedAndNewTargetsAgainstTheGroundTruth) {
             "\n";
   }
   ASSERT_EQ(left_out, 12);
+  // No solver budget: the counts below are of every set measured, and
+  // under ASan beside a loaded ctest -j the demo's 2 ms can be gone before
+  // a set's first iteration (then nothing of that set is measured:
+  // MeasurementPipeline.SetTheBudgetEndedBeforeItsFirstIterationMeasuresNothing).
+  const std::string budget = "time_budget_us: 2000";
+  ASSERT_NE(yaml.find(budget), std::string::npos);
+  yaml.replace(yaml.find(budget), budget.size(), "time_budget_us: 0");
   yaml += "correspondence: {new_targets: 32}\n";
   const fs::path config = dir_ / "cell.yaml";
   std::ofstream(config) << yaml;
