@@ -21,9 +21,8 @@ Result<AdjustmentOptions> SolverOptions(const config::SolverConfig& solver) {
   options.outlier_threshold = solver.outlier_threshold;
   options.drop_outliers = solver.drop_outliers;
   // (anderson_carry_history stays off here: on the demo cell it saved a
-  // sweep a set but no measurable time, and one ASan run under load of the
-  // replay test with new targets measured 0.29 mm RMS against < 0.05 with
-  // it on, not understood yet; NOTES.md.)
+  // sweep a set but no measurable time. The ASan failure once blamed on it
+  // was sets published with no iteration done, with or without it.)
   if (Status s = options.Validate(); !s.ok()) return Error{"solver: " + s.message()};
   return options;
 }
