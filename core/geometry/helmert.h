@@ -6,8 +6,8 @@
 // in closed form (Umeyama 1991, "Least-squares estimation of transformation
 // parameters between two point patterns", with weights). Needs at least
 // three non-collinear points with positive weight; returns an Error that
-// says so otherwise. Allocation-free for the span inputs; not on the
-// real-time path when it fails (message).
+// says so otherwise (a message: not for the real-time path, which has
+// TryFitHelmert).
 #pragma once
 
 #include <Eigen/Core>
@@ -27,5 +27,11 @@ Result<Similarity3> FitHelmert(std::span<const Eigen::Vector3d> a,
                                std::span<const Eigen::Vector3d> b,
                                std::span<const double> weights = {},
                                const HelmertOptions& options = {});
+
+// The same fit for the real-time path: false (and *out untouched) where
+// FitHelmert gives an Error; allocates nothing.
+bool TryFitHelmert(std::span<const Eigen::Vector3d> a, std::span<const Eigen::Vector3d> b,
+                   std::span<const double> weights, const HelmertOptions& options,
+                   Similarity3* out) noexcept;
 
 }  // namespace sepadj

@@ -11,6 +11,7 @@
 
 #include "core/camera/camera_model.h"
 #include "core/common/thread_role.h"
+#include "core/geometry/helmert.h"
 
 namespace sepadj {
 namespace {
@@ -107,9 +108,29 @@ Result<std::unique_ptr<MeasurementPipeline>> MeasurementPipeline::Create(
   p->confirmed_ = p->live_;
   p->known_list_.resize(p->points_);
   p->known_point_.resize(p->points_);
+  Eigen::Vector3d centroid = Eigen::Vector3d::Zero();
   for (int i = 0; i < p->cell_points_; ++i) {
-    if (targets[i].control) p->control_points_.push_back(i);
+    p->nominal_.push_back(targets[i].xyz);
+    if (targets[i].control) {
+      p->control_points_.push_back(i);
+    } else {
+      p->part_points_.push_back(i);
+      centroid += targets[i].xyz;
+    }
   }
+  if (!p->part_points_.empty()) {
+    centroid /= static_cast<double>(p->part_points_.size());
+    double sq = 0;
+    for (int i : p->part_points_) sq += (targets[i].xyz - centroid).squaredNorm();
+    // The cell file's coordinates and a measurement of a rigid part agree
+    // far better than this; targets on parts that move apart do not.
+    p->part_tolerance_ = 0.01 * std::sqrt(sq / static_cast<double>(p->part_points_.size()));
+  }
+  p->fit_nominal_.resize(p->part_points_.size());
+  p->fit_measured_.resize(p->part_points_.size());
+  p->seen_xyz_ = p->nominal_;
+  p->seen_part_.resize(p->cell_points_);
+  p->seen_part_ok_.assign(p->cell_points_, 0);
   // Every camera-target pair: the frame's matches are the active ones.
   for (int j = 0; j < static_cast<int>(net.cameras.size()); ++j) {
     for (int i = 0; i < p->points_; ++i) {
@@ -671,10 +692,12 @@ const output::FrameOutput& MeasurementPipeline::Measure(Clock0 t0, Clock0 t1,
       t.rms_px = 0;
     }
   }
+  FitPart(f);
   for (int i = 0; i < points_; ++i) {
     if (!live_[i]) continue;
     const bool measured = (f.targets[i].flags & output::kTargetMeasured) != 0;
     const bool slot = i >= cell_points_;
+    const bool on_part = !slot && !network_.points[i].is_control;
     if (slot && !confirmed_[i] && last_seen_[i] < frame_count_ && !unsolved) {
       // Tentative: acquired in the last frame set; confirmed when measured
       // again now, else freed at once (a chance alignment of glints). Not
@@ -688,9 +711,20 @@ const output::FrameOutput& MeasurementPipeline::Measure(Clock0 t0, Clock0 t1,
     if (measured) {
       known_[i].point_in_world = network_.points[i].xyz;
       last_seen_[i] = frame_count_;
+      if (on_part) {
+        seen_xyz_[i] = network_.points[i].xyz;
+        seen_part_[i] = part_from_nominal_;
+        seen_part_ok_[i] = part_ok_ ? 1 : 0;
+      }
     } else if (!network_.points[i].is_control) {
       // Not measured now: predict from where it was last measured (the
-      // adjuster keeps a point it could not solve at its start value).
+      // adjuster keeps a point it could not solve at its start value), on
+      // the part as the part has moved since.
+      if (on_part && part_ok_) {
+        known_[i].point_in_world =
+            seen_part_ok_[i] ? part_from_nominal_ * (seen_part_[i].Inverse() * seen_xyz_[i])
+                             : part_from_nominal_ * nominal_[i];
+      }
       network_.points[i].xyz = known_[i].point_in_world;
     }
     if (slot && (last_seen_[i] == 0 || frame_count_ - last_seen_[i] >=
@@ -717,6 +751,26 @@ const output::FrameOutput& MeasurementPipeline::Measure(Clock0 t0, Clock0 t1,
   f.solver.latency.adjust = Micros(t2, t3);
   f.solver.latency.total = sync_us + Micros(t0, t4);
   return f;
+}
+
+void MeasurementPipeline::FitPart(const output::FrameOutput& f) noexcept {
+  part_ok_ = false;
+  size_t n = 0;
+  for (int i : part_points_) {
+    if (!(f.targets[i].flags & output::kTargetMeasured)) continue;
+    fit_nominal_[n] = nominal_[i];
+    fit_measured_[n++] = f.targets[i].xyz;
+  }
+  if (n < 3) return;
+  HelmertOptions rigid;
+  rigid.estimate_scale = false;
+  Similarity3 s;
+  if (!TryFitHelmert({fit_nominal_.data(), n}, {fit_measured_.data(), n}, {}, rigid, &s)) return;
+  double sq = 0;
+  for (size_t k = 0; k < n; ++k) sq += (s * fit_nominal_[k] - fit_measured_[k]).squaredNorm();
+  if (!(std::sqrt(sq / static_cast<double>(n)) <= part_tolerance_)) return;
+  part_from_nominal_ = {s.rotation, s.translation};
+  part_ok_ = true;
 }
 
 int MeasurementPipeline::CamerasUsed() const noexcept {

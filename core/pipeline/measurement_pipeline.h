@@ -29,7 +29,14 @@
 // than two cameras in which anything was matched nothing is measured and
 // the frame carries kFrameDegenerate. A target
 // that is not measured keeps its last coordinates as the prediction for
-// the next frame (the matcher's gate must cover its motion meanwhile).
+// the next frame (the matcher's gate must cover its motion meanwhile),
+// except the cell's targets that are not control: they are taken as one
+// rigid part, whose pose (from the cell file's coordinates to the
+// measured ones) is fitted in every frame set to those measured, when at
+// least three are and they fit it within 1 % of the part's RMS radius. An
+// unmeasured one is then predicted where the part has taken it since it
+// was last measured (at its nominal place on the part if never), so a
+// target hidden while the part moves on is found again under its own id.
 //
 // New targets (not in the cell's list): after the known targets, the
 // detections left unused in the cameras that contribute (and not within
@@ -260,6 +267,9 @@ class MeasurementPipeline {
   const output::FrameOutput& Measure(Clock0 t0, Clock0 t1, float sync_us) noexcept;
   // The cameras with an active observation (something matched in them).
   int CamerasUsed() const noexcept;
+  // The part's pose from its targets measured in `f` (part_ok_ when at
+  // least 3, not collinear, and rigid within part_tolerance_).
+  void FitPart(const output::FrameOutput& f) noexcept;
   // Camera j's median of |v / sigma_px| over its used observations in `s`,
   // or -1 with fewer than bump.min_projected; the median of medians[q],
   // q != j, that are >= 0 (-1: none).
@@ -318,6 +328,19 @@ class MeasurementPipeline {
   std::vector<int64_t> labels_;          // camera x max_detections
   std::vector<int> label_count_;
   std::vector<int> control_points_;  // point indices of the control
+  // The part: the cell's targets that are not control, as one rigid body.
+  // part_from_nominal_ (valid: part_ok_) is fitted to those measured in the
+  // last frame set; each keeps where it was last measured and the part's
+  // pose then, so an unmeasured one is predicted as the part moved.
+  std::vector<int> part_points_;          // point indices
+  std::vector<Eigen::Vector3d> nominal_;  // per cell point: the cell file's xyz
+  std::vector<Eigen::Vector3d> fit_nominal_, fit_measured_;
+  double part_tolerance_ = 0;  // RMS fit residual within which it is rigid
+  Rigid3 part_from_nominal_;
+  bool part_ok_ = false;
+  std::vector<Eigen::Vector3d> seen_xyz_;  // per point: last measured
+  std::vector<Rigid3> seen_part_;          // per point: part_from_nominal_ then
+  std::vector<unsigned char> seen_part_ok_;
   MultiViewMatcher multiview_;
   std::vector<MultiViewCamera> mv_cameras_;
   std::vector<Eigen::Vector2d> mv_uv_, mv_sigma_;  // camera x max_new_candidates

@@ -143,6 +143,42 @@ TEST(MeasurementPipeline, MissingCameraAndSingleRayTargetsAreFlagged) {
   }
 }
 
+// A part target covered in every camera for 8 frame sets while the part
+// moves on (about 1 px a set in the images, so 8 px beyond the gate of 4
+// when it shows again): predicted with the part's pose fitted to the
+// other eleven, it is found again under its own id, where it is; no new
+// target is made of it. (Predicted where it was last measured, as before,
+// it was lost: unmeasured from then on, and a new target.)
+TEST(MeasurementPipeline, HiddenPartTargetIsFoundAgainUnderItsOwnId) {
+  const Cell cell = MakeCell();
+  auto pipeline = MakePipeline(cell, Options());
+  constexpr int64_t kHidden = 7;
+  const size_t hidden_index = 6 + kHidden - 1;
+  ASSERT_EQ(cell.targets[hidden_index].id, kHidden);
+  for (int k = 0; k < 14; ++k) {
+    const bool covered = k >= 2 && k < 10;
+    const int motion = 4 * k;  // 1.6 mm and 0.2 deg a set
+    const FrameSetImages f = RenderCell(
+        cell, motion, 300 + k, covered ? std::vector<int64_t>{kHidden} : std::vector<int64_t>{});
+    const output::FrameOutput& out = pipeline->Process(Images(f), k, 0);
+    ASSERT_TRUE(out.solver.converged) << k;
+    ASSERT_EQ(out.targets.size(), cell.targets.size()) << "set " << k << ": a new target";
+    for (size_t t = 6; t < out.targets.size(); ++t) {
+      const output::TargetOutput& target = out.targets[t];
+      ASSERT_EQ(target.id, cell.targets[t].id);
+      const bool measured = (target.flags & output::kTargetMeasured) != 0;
+      if (t == hidden_index && covered) {
+        EXPECT_FALSE(measured) << "set " << k;
+        EXPECT_EQ(target.rays, 0) << "set " << k;
+        continue;
+      }
+      ASSERT_TRUE(measured) << "target " << target.id << " set " << k;
+      EXPECT_LT((target.xyz - f.truth[t]).norm(), 0.1) << "target " << target.id << " set " << k;
+    }
+  }
+  EXPECT_EQ(pipeline->live_new_targets(), 0);
+}
+
 // A frame set whose solve the budget ends before its first iteration (the
 // thread preempted past the budget; here a budget of 1 ns) has only the
 // last set's solution: published not converged, nothing measured, no

@@ -6,6 +6,7 @@
 #pragma once
 
 #include <Eigen/Geometry>
+#include <algorithm>
 #include <cmath>
 #include <cstdio>
 #include <cstdlib>
@@ -114,13 +115,17 @@ struct FrameSetImages {
   std::vector<Eigen::Vector3d> truth;  // per target, in the cell's order
 };
 
-inline FrameSetImages RenderCell(const Cell& cell, int k, uint64_t seed) {
+// `hidden`: ids of targets left out of the images (covered in every
+// camera); their truth is still given.
+inline FrameSetImages RenderCell(const Cell& cell, int k, uint64_t seed,
+                                 const std::vector<int64_t>& hidden = {}) {
   FrameSetImages out;
   RenderScene scene;
   for (size_t t = 0; t < cell.targets.size(); ++t) {
     const bool part = !cell.targets[t].control;
     const Eigen::Vector3d xyz = part ? PartPoint(cell.part[t - 6], k) : cell.targets[t].xyz;
     out.truth.push_back(xyz);
+    if (std::find(hidden.begin(), hidden.end(), cell.targets[t].id) != hidden.end()) continue;
     SceneTarget st;
     st.id = cell.targets[t].id;
     st.disc.center_in_world = xyz;
