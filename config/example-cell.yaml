@@ -71,7 +71,9 @@ targets:                             # optional: the moving part's targets
     - {id: 1, xyz: [-120, -80, 60]}  #   (CSV: id, x, y, z; no sigma). Nominal
     - {id: 2, xyz: [120, -80, 60]}   #   start coordinates, tracked from there;
     - {id: 3, xyz: [120, 80, 60]}    #   ids unique among control and part targets
-    - {id: 4, xyz: [-120, 80, 110]}
+    - {id: 4, xyz: [-120, 80, 110]}  #   They are one rigid part: a target hidden
+                                     #   while it moves is predicted from the
+                                     #   others (its id kept).
 
 scene:                               # optional; rendered by driver: synthetic
   motion:                            # cameras only (read and checked always)
@@ -93,7 +95,9 @@ scene:                               # optional; rendered by driver: synthetic
 solver:
   method: accelerated                # separate | accelerated | bundle
   max_iterations: 30                 # per frame set, 1..100000
-  time_budget_us: 2000               # per frame set, >= 0 (0: none)
+  time_budget_us: 2000               # per frame set, >= 0 (0: none); gone before
+                                     # a set's first iteration (the host stalled):
+                                     # that set is published with nothing measured
   tolerance: 1.0e-7                  # relative decrease of phi, (0, 1)
   datum: control                     # control | fixed-cameras | free
   outlier_threshold: 4.0             # normalised residual, > 0
