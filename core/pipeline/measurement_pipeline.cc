@@ -128,9 +128,11 @@ Result<std::unique_ptr<MeasurementPipeline>> MeasurementPipeline::Create(
   }
   p->fit_nominal_.resize(p->part_points_.size());
   p->fit_measured_.resize(p->part_points_.size());
-  p->seen_xyz_ = p->nominal_;
-  p->seen_part_.resize(p->cell_points_);
-  p->seen_part_ok_.assign(p->cell_points_, 0);
+  p->seen_xyz_.assign(p->points_, Eigen::Vector3d::Zero());
+  std::copy(p->nominal_.begin(), p->nominal_.end(), p->seen_xyz_.begin());
+  p->seen_part_.resize(p->points_);
+  p->seen_part_ok_.assign(p->points_, 0);
+  p->rides_part_.assign(p->points_, 0);
   // Every camera-target pair: the frame's matches are the active ones.
   for (int j = 0; j < static_cast<int>(net.cameras.size()); ++j) {
     for (int i = 0; i < p->points_; ++i) {
@@ -565,6 +567,8 @@ const output::FrameOutput& MeasurementPipeline::Measure(Clock0 t0, Clock0 t1,
         ++live_slots_;
         last_seen_[slot] = frame_count_;
         known_[slot] = {id, multiview_.target_xyz(t)};
+        seen_part_ok_[slot] = 0;
+        rides_part_[slot] = 0;
         network_.points[slot].id = id;
         network_.points[slot].xyz = multiview_.target_xyz(t);
         for (int j = 0; j < n_cameras; ++j) {
@@ -698,6 +702,7 @@ const output::FrameOutput& MeasurementPipeline::Measure(Clock0 t0, Clock0 t1,
     const bool measured = (f.targets[i].flags & output::kTargetMeasured) != 0;
     const bool slot = i >= cell_points_;
     const bool on_part = !slot && !network_.points[i].is_control;
+    const bool tracked_on_part = on_part || slot;  // a new target may ride it
     if (slot && !confirmed_[i] && last_seen_[i] < frame_count_ && !unsolved) {
       // Tentative: acquired in the last frame set; confirmed when measured
       // again now, else freed at once (a chance alignment of glints). Not
@@ -709,10 +714,22 @@ const output::FrameOutput& MeasurementPipeline::Measure(Clock0 t0, Clock0 t1,
       }
     }
     if (measured) {
-      known_[i].point_in_world = network_.points[i].xyz;
+      const Eigen::Vector3d& xyz = network_.points[i].xyz;
+      if (slot && part_ok_ && seen_part_ok_[i]) {
+        // A new target rides the part when the part's motion since it was
+        // last measured says where it is now better than standing still
+        // does, by more than 3 of its sigma (else the last judgement
+        // stands; at first, standing still).
+        const double moved = (xyz - seen_xyz_[i]).norm();
+        const double off =
+            (xyz - part_from_nominal_ * (seen_part_[i].Inverse() * seen_xyz_[i])).norm();
+        const double sigma = std::sqrt(f.targets[i].covariance.trace());
+        if (std::abs(moved - off) > 3 * sigma) rides_part_[i] = off < moved ? 1 : 0;
+      }
+      known_[i].point_in_world = xyz;
       last_seen_[i] = frame_count_;
-      if (on_part) {
-        seen_xyz_[i] = network_.points[i].xyz;
+      if (tracked_on_part) {
+        seen_xyz_[i] = xyz;
         seen_part_[i] = part_from_nominal_;
         seen_part_ok_[i] = part_ok_ ? 1 : 0;
       }
@@ -720,10 +737,10 @@ const output::FrameOutput& MeasurementPipeline::Measure(Clock0 t0, Clock0 t1,
       // Not measured now: predict from where it was last measured (the
       // adjuster keeps a point it could not solve at its start value), on
       // the part as the part has moved since.
-      if (on_part && part_ok_) {
-        known_[i].point_in_world =
-            seen_part_ok_[i] ? part_from_nominal_ * (seen_part_[i].Inverse() * seen_xyz_[i])
-                             : part_from_nominal_ * nominal_[i];
+      if (part_ok_ && seen_part_ok_[i] && (on_part || rides_part_[i])) {
+        known_[i].point_in_world = part_from_nominal_ * (seen_part_[i].Inverse() * seen_xyz_[i]);
+      } else if (part_ok_ && on_part && last_seen_[i] == 0) {  // never measured
+        known_[i].point_in_world = part_from_nominal_ * nominal_[i];
       }
       network_.points[i].xyz = known_[i].point_in_world;
     }

@@ -37,6 +37,8 @@
 // unmeasured one is then predicted where the part has taken it since it
 // was last measured (at its nominal place on the part if never), so a
 // target hidden while the part moves on is found again under its own id.
+// So is a new target that has been seen to move with the part (the part's
+// motion explained its own better than standing still did).
 //
 // New targets (not in the cell's list): after the known targets, the
 // detections left unused in the cameras that contribute (and not within
@@ -341,6 +343,7 @@ class MeasurementPipeline {
   std::vector<Eigen::Vector3d> seen_xyz_;  // per point: last measured
   std::vector<Rigid3> seen_part_;          // per point: part_from_nominal_ then
   std::vector<unsigned char> seen_part_ok_;
+  std::vector<unsigned char> rides_part_;  // per new target: moves with the part
   MultiViewMatcher multiview_;
   std::vector<MultiViewCamera> mv_cameras_;
   std::vector<Eigen::Vector2d> mv_uv_, mv_sigma_;  // camera x max_new_candidates

@@ -179,6 +179,54 @@ TEST(MeasurementPipeline, HiddenPartTargetIsFoundAgainUnderItsOwnId) {
   EXPECT_EQ(pipeline->live_new_targets(), 0);
 }
 
+// Two targets that the cell file does not list, found as new targets: one
+// on the part (its 9), one on the fixture (control 1005 left out). Both
+// covered in every camera for 8 sets while the part moves ~1 px a set past
+// the 4 px gate: each comes back under the id it was given, where it is;
+// the one on the part because it was seen to move with the part, the one
+// on the fixture because it was not (predicted with the part, it would be
+// ~10 px off when it shows again: lost). No other new target is made.
+TEST(MeasurementPipeline, HiddenNewTargetsComeBackUnderTheirIds) {
+  const Cell cell = MakeCell();
+  Cell listed = cell;
+  std::erase_if(listed.targets, [](const CellTarget& t) { return t.id == 9 || t.id == 1005; });
+  ASSERT_EQ(listed.targets.size(), cell.targets.size() - 2);
+  auto pipeline = MakePipeline(listed, Options());
+  const size_t part_truth = 6 + 9 - 1, fixture_truth = 4;
+  ASSERT_EQ(cell.targets[part_truth].id, 9);
+  ASSERT_EQ(cell.targets[fixture_truth].id, 1005);
+  int64_t part_id = -1, fixture_id = -1;
+  for (int k = 0; k < 14; ++k) {
+    const bool covered = k >= 3 && k < 11;
+    const FrameSetImages f = RenderCell(
+        cell, 4 * k, 500 + k, covered ? std::vector<int64_t>{9, 1005} : std::vector<int64_t>{});
+    const output::FrameOutput& out = pipeline->Process(Images(f), k, 0);
+    ASSERT_TRUE(out.solver.converged) << k;
+    EXPECT_EQ(pipeline->live_new_targets(), 2) << "set " << k;
+    if (k == 0) continue;  // tentative in the set that finds them
+    ASSERT_EQ(out.targets.size(), listed.targets.size() + 2) << "set " << k;
+    for (size_t t = listed.targets.size(); t < out.targets.size(); ++t) {
+      const output::TargetOutput& target = out.targets[t];
+      if (k == 1) {  // confirmed: which is which
+        if ((target.xyz - f.truth[part_truth]).norm() < 0.1) part_id = target.id;
+        if ((target.xyz - f.truth[fixture_truth]).norm() < 0.1) fixture_id = target.id;
+        continue;
+      }
+      ASSERT_TRUE(target.id == part_id || target.id == fixture_id) << target.id << " set " << k;
+      const bool measured = (target.flags & output::kTargetMeasured) != 0;
+      EXPECT_EQ(measured, !covered) << target.id << " set " << k;
+      if (!measured) continue;
+      const Eigen::Vector3d& truth = f.truth[target.id == part_id ? part_truth : fixture_truth];
+      EXPECT_LT((target.xyz - truth).norm(), 0.1) << target.id << " set " << k;
+    }
+    if (k == 1) {
+      ASSERT_GE(part_id, 0);
+      ASSERT_GE(fixture_id, 0);
+      ASSERT_NE(part_id, fixture_id);
+    }
+  }
+}
+
 // A frame set whose solve the budget ends before its first iteration (the
 // thread preempted past the budget; here a budget of 1 ns) has only the
 // last set's solution: published not converged, nothing measured, no
