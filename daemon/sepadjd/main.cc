@@ -102,6 +102,7 @@ void SetLogLevel(const std::string& level) { spdlog::set_level(spdlog::level::fr
 struct FrameStats {
   std::atomic<uint64_t> frame_sets{0};
   std::atomic<uint64_t> not_converged{0};
+  std::atomic<uint64_t> unsolved{0};      // the budget gone before the first iteration
   std::atomic<int64_t> last_frame_ns{0};  // steady clock
   std::atomic<double> sigma0{0};
   std::atomic<int> measured{0};
@@ -114,6 +115,7 @@ struct FrameStats {
     measured.store(measured_now, std::memory_order_relaxed);
     sigma0.store(frame.solver.sigma0, std::memory_order_relaxed);
     if (!frame.solver.converged) not_converged.fetch_add(1, std::memory_order_relaxed);
+    if (frame.solver.iterations == 0) unsolved.fetch_add(1, std::memory_order_relaxed);
     last_frame_ns.store(Clock::now().time_since_epoch().count(), std::memory_order_relaxed);
     frame_sets.fetch_add(1, std::memory_order_release);
   }
@@ -229,7 +231,20 @@ int Run(const Args& args) {
   Clock::time_point next_frame = Clock::now();
   Clock::time_point next_status = next_frame + std::chrono::seconds(1);
   Clock::time_point next_watchdog = next_frame;
-  uint64_t sequence = 0, frame_sets_at_last_status = 0;
+  uint64_t sequence = 0, frame_sets_at_last_status = 0, unsolved_at_last_status = 0;
+  // Sets published with nothing measured because the budget was gone
+  // before their first iteration: said with the status (at most once a
+  // second), and at the stop.
+  auto report_unsolved = [&] {
+    const uint64_t unsolved = stats.unsolved.load();
+    if (unsolved == unsolved_at_last_status) return;
+    spdlog::warn(
+        "sepadjd: {} frame set(s) published with nothing measured: the solver's time budget ({} "
+        "us) was gone before their first iteration (the host stalled, or solver.time_budget_us "
+        "is too small for this cell)",
+        unsolved - unsolved_at_last_status, cell.solver.time_budget_us);
+    unsolved_at_last_status = unsolved;
+  };
   bool ready = false, stopping = false;
 
   while (!stopping) {
@@ -309,6 +324,7 @@ int Run(const Args& args) {
       status.frame_sets = frame_sets;
       status.frames_not_converged = stats.not_converged.load();
       next_status += std::chrono::seconds(1);
+      report_unsolved();
       std::string message;
       output::DaemonState state = camera_state(&message);
       if (ready && now - last_frame_time > std::chrono::seconds(1)) {
@@ -394,6 +410,7 @@ int Run(const Args& args) {
     }
   }
   if (runner) runner->Stop();
+  report_unsolved();
   status.frame_sets = stats.frame_sets.load();
   notifier.Stopping();
   spdlog::info("sepadjd: stopping after {} frame sets", status.frame_sets);

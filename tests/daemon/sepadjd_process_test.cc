@@ -267,6 +267,42 @@ TEST_F(SepadjdTest, MeasuresARecordingWatchdogOnlyWhileFramesFlow) {
 // (chrt), the threads take their roles' priorities: cameras at the base,
 // output one below, the pipeline two below, the main thread back at
 // SCHED_OTHER. Skipped where real-time scheduling is not permitted.
+// A budget gone before every set's first iteration (1 ns: what a host
+// that stalls the pipeline does to a few sets): every set is written, not
+// converged and with nothing measured, and the log says why, at most once
+// a second.
+TEST_F(SepadjdTest, SetsTheBudgetEndsBeforeTheFirstIterationAreSaidAndMeasureNothing) {
+  const testing::Cell cell = testing::MakeCell();
+  const testing::CellRecording rec = testing::WriteCellRecording(cell, 20, (dir_ / "rec").string());
+  const fs::path config = dir_ / "cell.yaml", results = dir_ / "r.jsonl";
+  std::ofstream(config) << testing::CellYaml(
+      cell, rec.directory, "recorded", 0.01, nullptr,
+      "solver: {method: accelerated, max_iterations: 50, time_budget_us: 0.001, tolerance: "
+      "1.0e-9}\noutputs:\n  dds: {enabled: false}\n  results_file: " +
+          results.string() + "\n");
+  ChildProcess daemon({SEPADJD, "--config", config.string()}, true);
+  const std::string log = daemon.ReadAll();
+  ASSERT_EQ(daemon.Wait(), 0) << log;
+  const std::vector<std::string> lines = SplitLines(ReadFile(results));
+  ASSERT_EQ(lines.size(), 20u) << log;
+  for (size_t k = 0; k < lines.size(); ++k) {
+    const nlohmann::json j = nlohmann::json::parse(lines[k]);
+    EXPECT_EQ(j.at("solver").at("iterations"), 0) << k;
+    EXPECT_FALSE(j.at("solver").at("converged").get<bool>()) << k;
+    EXPECT_EQ(j.at("flags").get<uint32_t>() & 0x2, 0x2u) << k;  // not converged
+    for (const nlohmann::json& t : j.at("targets")) {
+      EXPECT_EQ(t.at("flags").get<uint32_t>() & 0x1, 0u) << "set " << k << " target " << t.at("id");
+    }
+  }
+  const std::string said = "published with nothing measured: the solver's time budget (0.001 us)";
+  size_t warnings = 0;
+  for (size_t at = log.find(said); at != std::string::npos; at = log.find(said, at + 1)) {
+    ++warnings;
+  }
+  EXPECT_GE(warnings, 1u) << log;
+  EXPECT_LE(warnings, 5u) << log;  // 20 sets at 10 Hz: about one a second, not one a set
+}
+
 TEST_F(SepadjdTest, RealTimePrioritiesByThreadRole) {
   if (std::system("chrt -f 20 true > /dev/null 2>&1") != 0) {
     GTEST_SKIP() << "SCHED_FIFO not permitted here (chrt -f 20 failed)";
