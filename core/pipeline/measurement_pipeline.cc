@@ -126,7 +126,9 @@ Result<std::unique_ptr<MeasurementPipeline>> MeasurementPipeline::Create(
     // far better than this; targets on parts that move apart do not.
     p->part_tolerance_ = 0.01 * std::sqrt(sq / static_cast<double>(p->part_points_.size()));
   }
-  p->fit_nominal_.resize(p->part_points_.size());
+  p->part_ref_ = p->nominal_;
+  p->part_ref_ok_.assign(p->cell_points_, 1);
+  p->fit_ref_.resize(p->part_points_.size());
   p->fit_measured_.resize(p->part_points_.size());
   p->seen_xyz_.assign(p->points_, Eigen::Vector3d::Zero());
   std::copy(p->nominal_.begin(), p->nominal_.end(), p->seen_xyz_.begin());
@@ -721,8 +723,7 @@ const output::FrameOutput& MeasurementPipeline::Measure(Clock0 t0, Clock0 t1,
         // does, by more than 3 of its sigma (else the last judgement
         // stands; at first, standing still).
         const double moved = (xyz - seen_xyz_[i]).norm();
-        const double off =
-            (xyz - part_from_nominal_ * (seen_part_[i].Inverse() * seen_xyz_[i])).norm();
+        const double off = (xyz - part_from_ref_ * (seen_part_[i].Inverse() * seen_xyz_[i])).norm();
         const double sigma = std::sqrt(f.targets[i].covariance.trace());
         if (std::abs(moved - off) > 3 * sigma) rides_part_[i] = off < moved ? 1 : 0;
       }
@@ -730,7 +731,7 @@ const output::FrameOutput& MeasurementPipeline::Measure(Clock0 t0, Clock0 t1,
       last_seen_[i] = frame_count_;
       if (tracked_on_part) {
         seen_xyz_[i] = xyz;
-        seen_part_[i] = part_from_nominal_;
+        seen_part_[i] = part_from_ref_;
         seen_part_ok_[i] = part_ok_ ? 1 : 0;
       }
     } else if (!network_.points[i].is_control) {
@@ -738,9 +739,9 @@ const output::FrameOutput& MeasurementPipeline::Measure(Clock0 t0, Clock0 t1,
       // adjuster keeps a point it could not solve at its start value), on
       // the part as the part has moved since.
       if (part_ok_ && seen_part_ok_[i] && (on_part || rides_part_[i])) {
-        known_[i].point_in_world = part_from_nominal_ * (seen_part_[i].Inverse() * seen_xyz_[i]);
-      } else if (part_ok_ && on_part && last_seen_[i] == 0) {  // never measured
-        known_[i].point_in_world = part_from_nominal_ * nominal_[i];
+        known_[i].point_in_world = part_from_ref_ * (seen_part_[i].Inverse() * seen_xyz_[i]);
+      } else if (part_ok_ && !part_ref_measured_ && on_part && last_seen_[i] == 0) {
+        known_[i].point_in_world = part_from_ref_ * nominal_[i];  // never measured
       }
       network_.points[i].xyz = known_[i].point_in_world;
     }
@@ -772,21 +773,52 @@ const output::FrameOutput& MeasurementPipeline::Measure(Clock0 t0, Clock0 t1,
 
 void MeasurementPipeline::FitPart(const output::FrameOutput& f) noexcept {
   part_ok_ = false;
-  size_t n = 0;
+  size_t n = 0, measured = 0;
+  double variance = 0;
   for (int i : part_points_) {
-    if (!(f.targets[i].flags & output::kTargetMeasured)) continue;
-    fit_nominal_[n] = nominal_[i];
-    fit_measured_[n++] = f.targets[i].xyz;
+    const output::TargetOutput& t = f.targets[i];
+    if (!(t.flags & output::kTargetMeasured)) continue;
+    ++measured;
+    if (!part_ref_ok_[i]) continue;
+    fit_ref_[n] = part_ref_[i];
+    fit_measured_[n++] = t.xyz;
+    variance += t.covariance.trace();
   }
-  if (n < 3) return;
   HelmertOptions rigid;
   rigid.estimate_scale = false;
   Similarity3 s;
-  if (!TryFitHelmert({fit_nominal_.data(), n}, {fit_measured_.data(), n}, {}, rigid, &s)) return;
-  double sq = 0;
-  for (size_t k = 0; k < n; ++k) sq += (s * fit_nominal_[k] - fit_measured_[k]).squaredNorm();
-  if (!(std::sqrt(sq / static_cast<double>(n)) <= part_tolerance_)) return;
-  part_from_nominal_ = {s.rotation, s.translation};
+  if (n >= 3 && TryFitHelmert({fit_ref_.data(), n}, {fit_measured_.data(), n}, {}, rigid, &s)) {
+    double sq = 0;
+    for (size_t k = 0; k < n; ++k) sq += (s * fit_ref_[k] - fit_measured_[k]).squaredNorm();
+    // Rigid: within 1 % of the part's size, or within 3 sigma of the
+    // measurement (twice its variance against a measured reference).
+    const double noise2 = 9.0 * (part_ref_measured_ ? 2.0 : 1.0) * variance;
+    if (sq <= std::max(part_tolerance_ * part_tolerance_ * static_cast<double>(n), noise2)) {
+      part_from_ref_ = {s.rotation, s.translation};
+      part_ok_ = true;
+      // Targets with no reference yet join it where they are measured.
+      const Rigid3 ref_from_part = part_from_ref_.Inverse();
+      for (int i : part_points_) {
+        if (part_ref_ok_[i] || !(f.targets[i].flags & output::kTargetMeasured)) continue;
+        part_ref_[i] = ref_from_part * f.targets[i].xyz;
+        part_ref_ok_[i] = 1;
+      }
+      return;
+    }
+  }
+  // The references do not fit (the cell file's coordinates are rough, or
+  // the part has changed): the part as measured now becomes them, when at
+  // least 3 and half of its targets are measured. Poses of the part
+  // relative to the old ones no longer apply.
+  if (measured < 3 || 2 * measured < part_points_.size()) return;
+  for (int i : part_points_) {
+    const bool m = (f.targets[i].flags & output::kTargetMeasured) != 0;
+    part_ref_ok_[i] = m ? 1 : 0;
+    if (m) part_ref_[i] = f.targets[i].xyz;
+  }
+  part_ref_measured_ = true;
+  part_from_ref_ = Rigid3{};
+  std::fill(seen_part_ok_.begin(), seen_part_ok_.end(), 0);
   part_ok_ = true;
 }
 

@@ -31,9 +31,11 @@
 // that is not measured keeps its last coordinates as the prediction for
 // the next frame (the matcher's gate must cover its motion meanwhile),
 // except the cell's targets that are not control: they are taken as one
-// rigid part, whose pose (from the cell file's coordinates to the
-// measured ones) is fitted in every frame set to those measured, when at
-// least three are and they fit it within 1 % of the part's RMS radius. An
+// rigid part, whose pose is fitted in every frame set to those measured,
+// when at least three are and they fit it within 1 % of the part's RMS
+// radius or 3 sigma; from the cell file's coordinates, or, once those do
+// not fit (rough values), from the part as measured in a set with half of
+// its targets (the others join where they are measured later). An
 // unmeasured one is then predicted where the part has taken it since it
 // was last measured (at its nominal place on the part if never), so a
 // target hidden while the part moves on is found again under its own id.
@@ -270,7 +272,8 @@ class MeasurementPipeline {
   // The cameras with an active observation (something matched in them).
   int CamerasUsed() const noexcept;
   // The part's pose from its targets measured in `f` (part_ok_ when at
-  // least 3, not collinear, and rigid within part_tolerance_).
+  // least 3, not collinear, and rigid within part_tolerance_ or their
+  // noise; else, with half of them measured, they become the reference).
   void FitPart(const output::FrameOutput& f) noexcept;
   // Camera j's median of |v / sigma_px| over its used observations in `s`,
   // or -1 with fewer than bump.min_projected; the median of medians[q],
@@ -331,17 +334,22 @@ class MeasurementPipeline {
   std::vector<int> label_count_;
   std::vector<int> control_points_;  // point indices of the control
   // The part: the cell's targets that are not control, as one rigid body.
-  // part_from_nominal_ (valid: part_ok_) is fitted to those measured in the
-  // last frame set; each keeps where it was last measured and the part's
-  // pose then, so an unmeasured one is predicted as the part moved.
+  // part_from_ref_ (valid: part_ok_) is fitted in each frame set to those
+  // measured, from their reference coordinates: the cell file's, until
+  // those do not fit, then the part as measured (part_ref_measured_). Each
+  // keeps where it was last measured and the part's pose then, so an
+  // unmeasured one is predicted as the part moved.
   std::vector<int> part_points_;          // point indices
   std::vector<Eigen::Vector3d> nominal_;  // per cell point: the cell file's xyz
-  std::vector<Eigen::Vector3d> fit_nominal_, fit_measured_;
-  double part_tolerance_ = 0;  // RMS fit residual within which it is rigid
-  Rigid3 part_from_nominal_;
+  std::vector<Eigen::Vector3d> part_ref_;
+  std::vector<unsigned char> part_ref_ok_;
+  bool part_ref_measured_ = false;
+  std::vector<Eigen::Vector3d> fit_ref_, fit_measured_;
+  double part_tolerance_ = 0;  // 1 % of the part's RMS radius
+  Rigid3 part_from_ref_;
   bool part_ok_ = false;
   std::vector<Eigen::Vector3d> seen_xyz_;  // per point: last measured
-  std::vector<Rigid3> seen_part_;          // per point: part_from_nominal_ then
+  std::vector<Rigid3> seen_part_;          // per point: part_from_ref_ then
   std::vector<unsigned char> seen_part_ok_;
   std::vector<unsigned char> rides_part_;  // per new target: moves with the part
   MultiViewMatcher multiview_;

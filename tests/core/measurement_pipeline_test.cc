@@ -148,35 +148,48 @@ TEST(MeasurementPipeline, MissingCameraAndSingleRayTargetsAreFlagged) {
 // when it shows again): predicted with the part's pose fitted to the
 // other eleven, it is found again under its own id, where it is; no new
 // target is made of it. (Predicted where it was last measured, as before,
-// it was lost: unmeasured from then on, and a new target.)
+// it was lost: unmeasured from then on, and a new target.) With the cell
+// file's coordinates exact, and with them rough (3-4 mm off each, beyond
+// 1 % of the part's size: then the part as first measured is the
+// reference).
 TEST(MeasurementPipeline, HiddenPartTargetIsFoundAgainUnderItsOwnId) {
   const Cell cell = MakeCell();
-  auto pipeline = MakePipeline(cell, Options());
   constexpr int64_t kHidden = 7;
   const size_t hidden_index = 6 + kHidden - 1;
   ASSERT_EQ(cell.targets[hidden_index].id, kHidden);
-  for (int k = 0; k < 14; ++k) {
-    const bool covered = k >= 2 && k < 10;
-    const int motion = 4 * k;  // 1.6 mm and 0.2 deg a set
-    const FrameSetImages f = RenderCell(
-        cell, motion, 300 + k, covered ? std::vector<int64_t>{kHidden} : std::vector<int64_t>{});
-    const output::FrameOutput& out = pipeline->Process(Images(f), k, 0);
-    ASSERT_TRUE(out.solver.converged) << k;
-    ASSERT_EQ(out.targets.size(), cell.targets.size()) << "set " << k << ": a new target";
-    for (size_t t = 6; t < out.targets.size(); ++t) {
-      const output::TargetOutput& target = out.targets[t];
-      ASSERT_EQ(target.id, cell.targets[t].id);
-      const bool measured = (target.flags & output::kTargetMeasured) != 0;
-      if (t == hidden_index && covered) {
-        EXPECT_FALSE(measured) << "set " << k;
-        EXPECT_EQ(target.rays, 0) << "set " << k;
-        continue;
-      }
-      ASSERT_TRUE(measured) << "target " << target.id << " set " << k;
-      EXPECT_LT((target.xyz - f.truth[t]).norm(), 0.1) << "target " << target.id << " set " << k;
-    }
+  Cell rough = cell;
+  for (size_t t = 6; t < rough.targets.size(); ++t) {
+    const double sign = t % 2 == 0 ? 1.0 : -1.0;
+    rough.targets[t].xyz += sign * Eigen::Vector3d(3.0, -2.0, 2.0 * (t % 3 == 0 ? -1 : 1));
   }
-  EXPECT_EQ(pipeline->live_new_targets(), 0);
+  for (const Cell* listed : {&cell, static_cast<const Cell*>(&rough)}) {
+    const char* which = listed == &cell ? "exact" : "rough";
+    auto pipeline = MakePipeline(*listed, Options());
+    for (int k = 0; k < 14; ++k) {
+      const bool covered = k >= 2 && k < 10;
+      const int motion = 4 * k;  // 1.6 mm and 0.2 deg a set
+      const FrameSetImages f = RenderCell(
+          cell, motion, 300 + k, covered ? std::vector<int64_t>{kHidden} : std::vector<int64_t>{});
+      const output::FrameOutput& out = pipeline->Process(Images(f), k, 0);
+      ASSERT_TRUE(out.solver.converged) << which << " set " << k;
+      ASSERT_EQ(out.targets.size(), cell.targets.size())
+          << which << " set " << k << ": a new target";
+      for (size_t t = 6; t < out.targets.size(); ++t) {
+        const output::TargetOutput& target = out.targets[t];
+        ASSERT_EQ(target.id, cell.targets[t].id);
+        const bool measured = (target.flags & output::kTargetMeasured) != 0;
+        if (t == hidden_index && covered) {
+          EXPECT_FALSE(measured) << which << " set " << k;
+          EXPECT_EQ(target.rays, 0) << which << " set " << k;
+          continue;
+        }
+        ASSERT_TRUE(measured) << which << " target " << target.id << " set " << k;
+        EXPECT_LT((target.xyz - f.truth[t]).norm(), 0.1)
+            << which << " target " << target.id << " set " << k;
+      }
+    }
+    EXPECT_EQ(pipeline->live_new_targets(), 0) << which;
+  }
 }
 
 // Two targets that the cell file does not list, found as new targets: one
