@@ -23,16 +23,14 @@ Result<Similarity3> FitHelmert(std::span<const Eigen::Vector3d> a,
       return Error{"Helmert fit: weight " + std::to_string(i) + " is negative or not finite"};
     }
   }
+  Similarity3 s;
+  if (TryFitHelmert(a, b, weights, options, &s)) return s;
   double sum_w = 0;
   for (size_t i = 0; i < a.size(); ++i) sum_w += weights.empty() ? 1.0 : weights[i];
   if (!(sum_w > 0)) return Error{"Helmert fit: no point has a positive weight"};
-  Similarity3 s;
-  if (!TryFitHelmert(a, b, weights, options, &s)) {
-    return Error{
-        "Helmert fit: the points are collinear or coincide; at least "
-        "three non-collinear points are needed"};
-  }
-  return s;
+  return Error{
+      "Helmert fit: the points are collinear or coincide; at least "
+      "three non-collinear points are needed"};
 }
 
 bool TryFitHelmert(std::span<const Eigen::Vector3d> a, std::span<const Eigen::Vector3d> b,

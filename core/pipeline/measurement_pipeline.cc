@@ -110,7 +110,7 @@ Result<std::unique_ptr<MeasurementPipeline>> MeasurementPipeline::Create(
   p->known_point_.resize(p->points_);
   Eigen::Vector3d centroid = Eigen::Vector3d::Zero();
   for (int i = 0; i < p->cell_points_; ++i) {
-    p->nominal_.push_back(targets[i].xyz);
+    p->part_ref_.push_back(targets[i].xyz);
     if (targets[i].control) {
       p->control_points_.push_back(i);
     } else {
@@ -126,13 +126,11 @@ Result<std::unique_ptr<MeasurementPipeline>> MeasurementPipeline::Create(
     // far better than this; targets on parts that move apart do not.
     p->part_tolerance_ = 0.01 * std::sqrt(sq / static_cast<double>(p->part_points_.size()));
   }
-  p->part_ref_ = p->nominal_;
   p->part_ref_ok_.assign(p->cell_points_, 1);
   p->fit_ref_.resize(p->part_points_.size());
   p->fit_measured_.resize(p->part_points_.size());
-  p->seen_xyz_.assign(p->points_, Eigen::Vector3d::Zero());
-  std::copy(p->nominal_.begin(), p->nominal_.end(), p->seen_xyz_.begin());
-  p->seen_part_.resize(p->points_);
+  p->seen_xyz_.resize(p->points_);
+  p->seen_in_part_.resize(p->points_);
   p->seen_part_ok_.assign(p->points_, 0);
   p->rides_part_.assign(p->points_, 0);
   // Every camera-target pair: the frame's matches are the active ones.
@@ -723,7 +721,7 @@ const output::FrameOutput& MeasurementPipeline::Measure(Clock0 t0, Clock0 t1,
         // does, by more than 3 of its sigma (else the last judgement
         // stands; at first, standing still).
         const double moved = (xyz - seen_xyz_[i]).norm();
-        const double off = (xyz - part_from_ref_ * (seen_part_[i].Inverse() * seen_xyz_[i])).norm();
+        const double off = (xyz - part_from_ref_ * seen_in_part_[i]).norm();
         const double sigma = std::sqrt(f.targets[i].covariance.trace());
         if (std::abs(moved - off) > 3 * sigma) rides_part_[i] = off < moved ? 1 : 0;
       }
@@ -731,7 +729,7 @@ const output::FrameOutput& MeasurementPipeline::Measure(Clock0 t0, Clock0 t1,
       last_seen_[i] = frame_count_;
       if (tracked_on_part) {
         seen_xyz_[i] = xyz;
-        seen_part_[i] = part_from_ref_;
+        seen_in_part_[i] = part_from_ref_.Inverse() * xyz;
         seen_part_ok_[i] = part_ok_ ? 1 : 0;
       }
     } else if (!network_.points[i].is_control) {
@@ -739,9 +737,9 @@ const output::FrameOutput& MeasurementPipeline::Measure(Clock0 t0, Clock0 t1,
       // adjuster keeps a point it could not solve at its start value), on
       // the part as the part has moved since.
       if (part_ok_ && seen_part_ok_[i] && (on_part || rides_part_[i])) {
-        known_[i].point_in_world = part_from_ref_ * (seen_part_[i].Inverse() * seen_xyz_[i]);
-      } else if (part_ok_ && !part_ref_measured_ && on_part && last_seen_[i] == 0) {
-        known_[i].point_in_world = part_from_ref_ * nominal_[i];  // never measured
+        known_[i].point_in_world = part_from_ref_ * seen_in_part_[i];
+      } else if (part_ok_ && on_part && part_ref_ok_[i] && last_seen_[i] == 0) {
+        known_[i].point_in_world = part_from_ref_ * part_ref_[i];  // never measured
       }
       network_.points[i].xyz = known_[i].point_in_world;
     }

@@ -337,19 +337,18 @@ class MeasurementPipeline {
   // part_from_ref_ (valid: part_ok_) is fitted in each frame set to those
   // measured, from their reference coordinates: the cell file's, until
   // those do not fit, then the part as measured (part_ref_measured_). Each
-  // keeps where it was last measured and the part's pose then, so an
+  // keeps where it was last measured, also in the part's frame then, so an
   // unmeasured one is predicted as the part moved.
-  std::vector<int> part_points_;          // point indices
-  std::vector<Eigen::Vector3d> nominal_;  // per cell point: the cell file's xyz
-  std::vector<Eigen::Vector3d> part_ref_;
+  std::vector<int> part_points_;           // point indices
+  std::vector<Eigen::Vector3d> part_ref_;  // per cell point (the cell file's xyz at first)
   std::vector<unsigned char> part_ref_ok_;
   bool part_ref_measured_ = false;
   std::vector<Eigen::Vector3d> fit_ref_, fit_measured_;
   double part_tolerance_ = 0;  // 1 % of the part's RMS radius
   Rigid3 part_from_ref_;
   bool part_ok_ = false;
-  std::vector<Eigen::Vector3d> seen_xyz_;  // per point: last measured
-  std::vector<Rigid3> seen_part_;          // per point: part_from_ref_ then
+  std::vector<Eigen::Vector3d> seen_xyz_;      // per point: last measured
+  std::vector<Eigen::Vector3d> seen_in_part_;  // the same, by part_from_ref_ then
   std::vector<unsigned char> seen_part_ok_;
   std::vector<unsigned char> rides_part_;  // per new target: moves with the part
   MultiViewMatcher multiview_;
