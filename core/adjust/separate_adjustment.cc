@@ -1074,7 +1074,12 @@ void SeparateAdjuster::RunIterations(const Network& network) {
   // would stall it short of the minimum), and diverges there.
   const bool guard = accelerated && any_own_intrinsics_;
   hold_intrinsics_ = false;
+  // The time of the last iteration (the budget test's estimate of the
+  // next): from its start to the start of the one after (one clock read
+  // per iteration).
   double last_iteration_us = 0;
+  Clock::time_point last_start{};
+  bool timed = false;
   summary.termination = Termination::kIterationBudget;
   summary.converged = false;
   int first_iteration = 1;
@@ -1103,11 +1108,15 @@ void SeparateAdjuster::RunIterations(const Network& network) {
     }
     phi = phi_new;
     if (anderson) ResetAnderson();
-    last_iteration_us = Micros(t0, Clock::now());
+    last_start = t0;
+    timed = true;
     first_iteration = 2;
   }
   for (int it = first_iteration; it <= options_.max_iterations; ++it) {
     const auto t0 = Clock::now();
+    if (timed) last_iteration_us = Micros(last_start, t0);
+    last_start = t0;
+    timed = true;
     if (options_.time_budget_us > 0 &&
         Micros(start, t0) + last_iteration_us > options_.time_budget_us) {
       summary.termination = Termination::kTimeBudget;
@@ -1153,7 +1162,6 @@ void SeparateAdjuster::RunIterations(const Network& network) {
     if (summary.history.size() < summary.history.capacity()) {
       summary.history.push_back({summary.iterations, figures.max_correction, phi_new});
     }
-    last_iteration_us = Micros(t0, Clock::now());
     hold_intrinsics_ = false;
     if (guard && !held && !(phi_new <= phi)) {  // rose, or not finite
       UnpackState(x_);  // undone: the next sweep holds the interior unknowns
@@ -1209,36 +1217,22 @@ bool SeparateAdjuster::ResectionFirstPays(double phi) {
   return false;
 }
 
-double SeparateAdjuster::FinalPhi(const Network& network) {
-  // As ComputePhi, from the scaled residuals r / sigma that the last pass
-  // kept at the final state (sigma_px as LoadValues saw it).
-  double phi = 0;
-  for (int o = 0; o < n_observations_; ++o) {
-    ObservationSolution& s = solution_.observations[o];
-    if (!s.used) continue;
-    if (!packed_.ObservationInFront(o)) {
-      phi = std::numeric_limits<double>::infinity();
-      continue;
-    }
-    const Eigen::Vector2d scaled = packed_.ObservationScaledResidual(o);
-    s.residual_px = scaled.cwiseProduct(network.observations[o].sigma_px);
-    phi += scaled.squaredNorm();
-  }
-  for (const int i : control_points_) phi += network.points[i].control.Phi(packed_.PointXyz(i));
-  return phi;
-}
-
-int SeparateAdjuster::FlagOutliers() {
-  // |r_i| / (sigma_i sigma0), with r / sigma from the last pass.
-  // Without redundancy (sigma0 = 0) nothing can be judged: nothing is flagged.
+int SeparateAdjuster::FinalResiduals(const Network& network) {
+  // The residuals r = sigma (r / sigma) that the last pass kept at the final
+  // state (sigma_px as LoadValues saw it), and the outlier flags from
+  // |r_i| / (sigma_i sigma0). Without redundancy (sigma0 = 0) nothing can
+  // be judged: nothing is flagged. An observation whose point is behind its
+  // camera has no residual (phi is infinite, so is sigma0).
   const double sigma0 = solution_.summary.sigma0;
   const double inverse_sigma0 = sigma0 > 0 ? 1.0 / sigma0 : 0.0;
+  const double threshold = options_.outlier_threshold;
   int flagged = 0;
   for (int o = 0; o < n_observations_; ++o) {
     ObservationSolution& s = solution_.observations[o];
-    if (!s.used) continue;
-    const Eigen::Vector2d normalised = packed_.ObservationScaledResidual(o) * inverse_sigma0;
-    s.outlier = sigma0 > 0 && normalised.cwiseAbs().maxCoeff() > options_.outlier_threshold;
+    if (!s.used || !packed_.ObservationInFront(o)) continue;
+    const Eigen::Vector2d scaled = packed_.ObservationScaledResidual(o);
+    s.residual_px = scaled.cwiseProduct(network.observations[o].sigma_px);
+    s.outlier = sigma0 > 0 && (scaled * inverse_sigma0).cwiseAbs().maxCoeff() > threshold;
     flagged += s.outlier ? 1 : 0;
   }
   return flagged;
@@ -1366,14 +1360,14 @@ const Solution& SeparateAdjuster::Solve(Network* network, std::span<const uint8_
   for (int round = 0;; ++round) {
     scalar_observations_ = 2 * used + weighted_control_;
     RunIterations(*network);
-    // Residuals and sigma0 at the solution.
-    const double phi = FinalPhi(*network);
-    summary.phi = phi;
+    // phi at the solution, from its last pass (with the weighted control
+    // terms; infinite when a point is behind a camera), and sigma0.
+    const double phi = summary.phi;
     // Redundancy (as Redundancy()): 2 per used observation, 1 per weighted
     // control coordinate, minus the parameters, plus 7 for a free network.
     summary.redundancy = 2 * used + weighted_control_ - parameters + (free_network_ ? 7 : 0);
     summary.sigma0 = summary.redundancy > 0 ? std::sqrt(phi / summary.redundancy) : 0.0;
-    summary.outliers = FlagOutliers();
+    summary.outliers = FinalResiduals(*network);
     if (!options_.drop_outliers || summary.outliers == 0 || round >= options_.max_outlier_rounds) {
       break;
     }

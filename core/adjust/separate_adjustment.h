@@ -259,10 +259,10 @@ class SeparateAdjuster {
   // accumulators hold the cameras' systems at the starting points; when
   // false, those at the staged points, as the pass left them.
   bool ResectionFirstPays(double phi);
-  // phi and the residuals at the final state (as ComputePhi).
-  double FinalPhi(const Network& network);
+  // The residuals at the final state and the outlier flags (sigma0 set);
+  // returns how many observations are flagged.
+  int FinalResiduals(const Network& network);
   void ComputeCovariances(const Network& network);
-  int FlagOutliers();
 
   // Anderson state: packing of the unknowns into one vector.
   void PackState(Eigen::VectorXd* x) const;
