@@ -10,6 +10,7 @@
 #include <cmath>
 #include <limits>
 #include <map>
+#include <numeric>
 #include <string>
 
 #include "core/adjust/pose_covariance.h"
@@ -636,6 +637,9 @@ bool SeparateAdjuster::SimilarityCorrection(const Network& network, SweepFigures
 // between groups of hundreds, 1-5 %.
 constexpr double kStrongLinkFraction = 0.2;
 constexpr int kMaxLinkGroups = 16;
+// Points seen from two or more groups (the link) get their own correction
+// in the groups' system when there are at most this many of them.
+constexpr int kMaxFreeLinkPoints = 64;
 
 void SeparateAdjuster::FindLinkGroups(const Network& network) {
   link_groups_ = 1;
@@ -643,6 +647,7 @@ void SeparateAdjuster::FindLinkGroups(const Network& network) {
   link_dim_ = 0;
   camera_link_group_.assign(n_cameras_, -1);
   point_link_group_.assign(n_points_, 0);
+  point_link_index_.assign(n_points_, -1);
   std::vector<std::vector<int>> cameras_of_point(n_points_);
   for (const Observation& o : network.observations) cameras_of_point[o.point].push_back(o.camera);
   std::vector<int> seen(n_cameras_, 0), shared(static_cast<size_t>(n_cameras_) * n_cameras_, 0);
@@ -701,23 +706,53 @@ void SeparateAdjuster::FindLinkGroups(const Network& network) {
     point_link_group_[i] =
         static_cast<int>(std::max_element(rays.begin(), rays.end()) - rays.begin());
   }
+  link_dim_ = 7 * (groups - (free_network_ ? 1 : 0));
+  std::vector<int> link_points;
+  for (int i = 0; i < n_points_; ++i) {
+    if (similarity_mask_[i] == 0) continue;
+    std::fill(rays.begin(), rays.end(), 0);
+    for (int c : cameras_of_point[i]) rays[label[c]] = 1;
+    if (std::accumulate(rays.begin(), rays.end(), 0) >= 2) link_points.push_back(i);
+  }
+  if (static_cast<int>(link_points.size()) > kMaxFreeLinkPoints) link_points.clear();
+  // Per link point: the groups of the system (their 7 columns) whose
+  // cameras see it.
+  link_point_groups_.assign(link_points.size(), 0);
+  for (size_t k = 0; k < link_points.size(); ++k) {
+    point_link_index_[link_points[k]] = static_cast<int>(k);
+    for (int c : cameras_of_point[link_points[k]]) {
+      const int g = camera_link_group_[c];
+      if (g < 0 || (free_network_ && g == 0)) continue;
+      link_point_groups_[k] |= 1u << (free_network_ ? g - 1 : g);
+    }
+  }
   for (int k = 0; k < n_observations_; ++k) {
     const Observation& o = network.observations[k];
     const int cg = camera_link_group_[o.camera];
     const unsigned mask = similarity_mask_[o.point];
-    const bool changes = cg >= 0 ? (mask != 7u || point_link_group_[o.point] != cg) : mask != 0u;
+    const bool changes = point_link_index_[o.point] >= 0 ||
+                         (cg >= 0 ? (mask != 7u || point_link_group_[o.point] != cg) : mask != 0u);
     if (changes) link_obs_.push_back(k);
   }
-  link_dim_ = 7 * (groups - (free_network_ ? 1 : 0));
-  link_n_.setZero(link_dim_, link_dim_);
-  link_b_.setZero(link_dim_);
-  link_s_.setZero(link_dim_);
-  link_d_.setZero(link_dim_);
+  const int ns = link_dim_;
+  const size_t n_link = link_points.size();
+  link_n_.setZero(ns, ns);
+  link_b_.setZero(ns);
+  link_s_.setZero(ns);
+  link_r_.setZero(ns, ns);
+  link_rb_.setZero(ns);
+  link_x_.setZero(ns);
+  link_d_.setZero(ns);
+  link_c_.setZero(ns, 3 * static_cast<int>(n_link));
+  link_point_n_.assign(n_link, Eigen::Matrix3d::Zero());
+  link_point_b_.assign(n_link, Eigen::Vector3d::Zero());
+  link_point_s_.assign(n_link, Eigen::Vector3d::Zero());
+  link_dinv_.assign(n_link, Eigen::Matrix3d::Zero());
   // Sized here by a first factorisation (Solve then allocates nothing);
   // not by assigning LDLT(size), which copies its uninitialised info field
   // (UBSan).
-  link_ldlt_.compute(Eigen::MatrixXd::Identity(link_dim_, link_dim_));
-  link_eig_.compute(Eigen::MatrixXd::Identity(link_dim_, link_dim_));
+  link_ldlt_.compute(Eigen::MatrixXd::Identity(ns, ns));
+  link_eig_.compute(Eigen::MatrixXd::Identity(ns, ns));
   link_centre_.assign(groups, Eigen::Vector3d::Zero());
   link_count_.assign(groups, 0);
   link_xyz_backup_.assign(n_points_, Eigen::Vector3d::Zero());
@@ -754,6 +789,13 @@ bool SeparateAdjuster::GroupSimilarityCorrection(const Network& network, SweepFi
   };
   link_n_.setZero();
   link_b_.setZero();
+  for (size_t k = 0; k < link_point_n_.size(); ++k) {
+    link_point_n_[k].setZero();
+    link_point_b_[k].setZero();
+    for (uint32_t ga = link_point_groups_[k]; ga != 0; ga &= ga - 1) {
+      link_c_.block<7, 3>(7 * std::countr_zero(ga), 3 * k).setZero();
+    }
+  }
   using Matrix27 = Eigen::Matrix<double, 2, 7>;
   LinkPhi before;  // as ComputeLinkPhi, from the same residuals
   for (const int o : link_obs_) {
@@ -771,39 +813,65 @@ bool SeparateAdjuster::GroupSimilarityCorrection(const Network& network, SweepFi
     const Eigen::Vector3d x = packed_.PointXyz(obs.point);
     const unsigned mask = similarity_mask_[obs.point];
     const int cg = camera_link_group_[obs.camera], pg = point_link_group_[obs.point];
-    const int ca = column(cg), cb = mask != 0 ? column(pg) : -1;
+    // The camera's group similarity (column ca), and the point's: its
+    // group's similarity (cb), or its own correction when it is in the link
+    // (link point k).
+    const int k = point_link_index_[obs.point];
+    int ca = column(cg), cb = -1;
     Matrix27 ja = Matrix27::Zero(), jb = Matrix27::Zero();
+    Eigen::Matrix<double, 2, 3> jp = Eigen::Matrix<double, 2, 3>::Zero();
     if (ca >= 0) ja.noalias() = -a * h(cg, x);
-    if (cb >= 0) {
+    if (k >= 0) {
+      for (int q = 0; q < 3; ++q) {
+        if (mask & (1u << q)) jp.col(q) = a.col(q);
+      }
+    } else if (mask != 0 && column(pg) >= 0) {
+      cb = column(pg);
       Matrix67 moving = h(pg, x);
       for (int q = 0; q < 3; ++q) {
         if (!(mask & (1u << q))) moving.row(q).setZero();
       }
       jb.noalias() = a * moving;
-    }
-    if (ca >= 0 && ca == cb) {
-      ja += jb;
-      jb.setZero();
+      if (ca == cb) {
+        ja += jb;
+        jb.setZero();
+        cb = -1;
+      }
     }
     const Eigen::Vector2d w = weight_[o];
+    const Eigen::Vector2d wr = w.cwiseProduct(r);
     if (ca >= 0) {
       link_n_.block<7, 7>(ca, ca).noalias() += ja.transpose() * w.asDiagonal() * ja;
-      link_b_.segment<7>(ca).noalias() += ja.transpose() * w.cwiseProduct(r);
+      link_b_.segment<7>(ca).noalias() += ja.transpose() * wr;
     }
-    if (cb >= 0 && cb != ca) {
+    if (cb >= 0) {
       link_n_.block<7, 7>(cb, cb).noalias() += jb.transpose() * w.asDiagonal() * jb;
-      link_b_.segment<7>(cb).noalias() += jb.transpose() * w.cwiseProduct(r);
+      link_b_.segment<7>(cb).noalias() += jb.transpose() * wr;
       if (ca >= 0) {
         const Matrix7 nab = ja.transpose() * w.asDiagonal() * jb;
         link_n_.block<7, 7>(ca, cb) += nab;
         link_n_.block<7, 7>(cb, ca) += nab.transpose();
       }
     }
+    if (k >= 0) {
+      link_point_n_[k].noalias() += jp.transpose() * w.asDiagonal() * jp;
+      link_point_b_[k].noalias() += jp.transpose() * wr;
+      if (ca >= 0) link_c_.block<7, 3>(ca, 3 * k).noalias() += ja.transpose() * w.asDiagonal() * jp;
+    }
   }
   for (const int i : moving_control_points_) {
     const Point& point = network.points[i];
     const Eigen::Vector3d xyz = packed_.PointXyz(i);
     before.phi += point.control.Phi(xyz);
+    if (const int k = point_link_index_[i]; k >= 0) {
+      for (int q = 0; q < 3; ++q) {
+        if (point.control.IsFixed(q) || !(similarity_mask_[i] & (1u << q))) continue;
+        const double w = 1.0 / (point.control.sigma[q] * point.control.sigma[q]);
+        link_point_n_[k](q, q) += w;
+        link_point_b_[k][q] += w * (xyz[q] - point.control.xyz[q]);
+      }
+      continue;
+    }
     const int cb = column(point_link_group_[i]);
     if (cb < 0) continue;
     const Matrix67 moving = h(point_link_group_[i], xyz);
@@ -815,34 +883,80 @@ bool SeparateAdjuster::GroupSimilarityCorrection(const Network& network, SweepFi
           w * (xyz[q] - point.control.xyz[q]) * moving.row(q).transpose();
     }
   }
+  // The link points' corrections are eliminated (each couples only with
+  // the groups that see it): the groups' system is reduced by their 3x3
+  // blocks, N_ss - C D^-1 C^T, b_s - C D^-1 e. A link point whose block is
+  // singular (flagged, or all its link rays unused) is held.
+  const int ns = link_dim_;
+  link_r_ = link_n_;
+  link_rb_ = link_b_;
+  for (size_t k = 0; k < link_dinv_.size(); ++k) {
+    Eigen::Matrix3d d = link_point_n_[k];
+    for (int q = 0; q < 3; ++q) {
+      if (!(d(q, q) > 0)) d(q, q) = 1.0;  // a coordinate that does not move
+    }
+    Eigen::Matrix3d& dinv = link_dinv_[k];
+    const Eigen::LDLT<Eigen::Matrix3d> ldlt(d);
+    const auto p = ldlt.vectorD();
+    if (ldlt.info() == Eigen::Success && p.minCoeff() > 1e-12 * p.maxCoeff()) {
+      dinv = ldlt.solve(Eigen::Matrix3d::Identity());
+    } else {
+      dinv.setZero();
+      continue;
+    }
+    // C is zero but in the rows of the groups that see the point.
+    std::array<Eigen::Matrix<double, 7, 3>, kMaxLinkGroups> cd;
+    const uint32_t seen_by = link_point_groups_[k];
+    for (uint32_t ga = seen_by; ga != 0; ga &= ga - 1) {
+      const int a = std::countr_zero(ga);
+      cd[a].noalias() = link_c_.block<7, 3>(7 * a, 3 * k) * dinv;
+      link_rb_.segment<7>(7 * a).noalias() -= cd[a] * link_point_b_[k];
+      for (uint32_t gb = seen_by; gb != 0; gb &= gb - 1) {
+        const int b = std::countr_zero(gb);
+        link_r_.block<7, 7>(7 * a, 7 * b).noalias() -=
+            cd[a] * link_c_.block<7, 3>(7 * b, 3 * k).transpose();
+      }
+    }
+  }
   // Jacobi-scaled, as the global correction: the pivoted LDL^T, the
   // pseudo-inverse when it says the system is near singular.
-  for (int q = 0; q < link_dim_; ++q) {
-    const double nqq = link_n_(q, q);
+  for (int q = 0; q < ns; ++q) {
+    const double nqq = link_r_(q, q);
     link_d_[q] = nqq > 0 ? 1.0 / std::sqrt(nqq) : 0.0;
   }
   if (!(link_d_.maxCoeff() > 0)) return false;
-  for (int c = 0; c < link_dim_; ++c) {
-    for (int r = 0; r < link_dim_; ++r) link_n_(r, c) *= link_d_[r] * link_d_[c];
+  for (int c = 0; c < ns; ++c) {
+    for (int r = 0; r < ns; ++r) link_r_(r, c) *= link_d_[r] * link_d_[c];
   }
-  link_b_.array() *= link_d_.array();
-  link_ldlt_.compute(link_n_);
+  link_rb_.array() *= link_d_.array();
+  link_ldlt_.compute(link_r_);
   const auto pivots = link_ldlt_.vectorD();
   if (link_ldlt_.info() == Eigen::Success && pivots.minCoeff() > 1e-8 * pivots.maxCoeff()) {
-    link_s_ = link_ldlt_.solve(link_b_);
+    link_x_ = link_ldlt_.solve(link_rb_);
   } else {
-    link_eig_.compute(link_n_);
+    link_eig_.compute(link_r_);
     const double cutoff = 1e-10 * link_eig_.eigenvalues().maxCoeff();
-    link_s_.noalias() = link_eig_.eigenvectors().transpose() * link_b_;
-    for (int q = 0; q < link_dim_; ++q) {
+    link_x_.noalias() = link_eig_.eigenvectors().transpose() * link_rb_;
+    for (int q = 0; q < ns; ++q) {
       const double lambda = link_eig_.eigenvalues()[q];
-      link_s_[q] = lambda > cutoff ? link_s_[q] / lambda : 0.0;
+      link_x_[q] = lambda > cutoff ? link_x_[q] / lambda : 0.0;
     }
-    link_b_.noalias() = link_eig_.eigenvectors() * link_s_;
-    link_s_ = link_b_;
+    link_rb_.noalias() = link_eig_.eigenvectors() * link_x_;
+    link_x_ = link_rb_;
   }
-  link_s_.array() *= -link_d_.array();
-  if (!link_s_.allFinite()) return false;
+  link_x_.array() *= link_d_.array();
+  link_s_ = -link_x_;
+  bool finite = link_s_.allFinite();
+  for (size_t k = 0; k < link_dinv_.size(); ++k) {
+    Eigen::Vector3d e = link_point_b_[k];
+    for (uint32_t ga = link_point_groups_[k]; ga != 0; ga &= ga - 1) {
+      const int a = std::countr_zero(ga);
+      e.noalias() -= link_c_.block<7, 3>(7 * a, 3 * k).transpose() * link_x_.segment<7>(7 * a);
+    }
+    link_point_s_[k] = -(link_dinv_[k] * e);
+    finite = finite && link_point_s_[k].allFinite();
+  }
+  if (!finite) return false;
 
   // Far from the solution the linearisation can be poor (a cold start with
   // the datum in one group, 3 link points: the full step raised phi and the
@@ -865,9 +979,11 @@ bool SeparateAdjuster::GroupSimilarityCorrection(const Network& network, SweepFi
     for (int i = 0; i < n_points_; ++i) {
       const unsigned mask = similarity_mask_[i];
       const int g = point_link_group_[i];
-      if (mask == 0 || column(g) < 0) continue;
+      const int k = point_link_index_[i];
+      if (mask == 0 || (k < 0 && column(g) < 0)) continue;
       const Eigen::Vector3d x = link_xyz_backup_[i];
-      const Eigen::Vector3d moved = sim[g] * x;
+      const Eigen::Vector3d moved =
+          k >= 0 ? Eigen::Vector3d(x + step * link_point_s_[k]) : sim[g] * x;
       for (int q = 0; q < 3; ++q) {
         if (!(mask & (1u << q))) continue;
         packed_.SetPointCoordinate(i, q, moved[q]);

@@ -53,17 +53,26 @@
 //      share >= 20 % of the smaller one's points, union-find, a camera left
 //      alone joined to the one it shares most with; 2..16 groups), one
 //      similarity S_g per group instead: S_g moves the group's
-//      adjustable cameras and the points most of whose rays are the group's.
-//      An observation of camera c (group a) of point p (group b) changes by
+//      adjustable cameras and the points most of whose rays are the group's,
+//      except the link points (seen from two groups or more; at most 64 of
+//      them), which get their own correction d_p instead. An observation of
+//      camera c (group a) of point p (group b) changes by
 //      A_cp (M_p H_b(X_p) s_b - H_a(X_p) s_a) (A_cp = d r / d X_world, M_p
-//      the coordinates of p that move, s_-1 = 0 for a fixed camera), so only
-//      the observations between groups and those that touch the datum enter
-//      the 7G x 7G system (with the weighted-control terms); it is solved
-//      at once, every group's similarity relative to the datum and to the
-//      others. A free network holds group 0 (the 7 common freedoms). The
-//      relative similarity of groups that share a few points is the slow
-//      mode of the alternation there (2 x 4 cameras x 100 points, 5 link
-//      points: bench/README.md).
+//      the coordinates of p that move, s_-1 = 0 for a fixed camera), or by
+//      A_cp (M_p d_p - H_a(X_p) s_a) for a link point, so only the
+//      observations between groups, those of the link points and those that
+//      touch the datum enter the system (with the weighted-control terms).
+//      Each d_p couples only with the groups that see p and is eliminated
+//      (its 3x3 block: N - C D^-1 C^T); the 7G x 7G system that is left is
+//      solved at once, every group's similarity relative to the datum and
+//      to the others, and the link points follow. A free network holds
+//      group 0 (the 7 common freedoms). The relative similarity of groups
+//      that share a few points is the slow mode of the alternation there
+//      (2 x 4 cameras x 100 points, 5 link points: bench/README.md); with
+//      the link points moved rigidly with one of their groups, the
+//      correction left the other group's rays pulling them, and the
+//      BM_Sweeps group rows took 1.5x as many sweeps warm, 1.4x cold
+//      (means).
 //   b. Anderson acceleration (type II, depth m) of the map
 //      x -> similarity(sweep(x)): the next iterate is the combination of the
 //      last m+1 mapped states that minimises the linearised fixed-point
@@ -313,10 +322,19 @@ class SeparateAdjuster {
   int link_groups_ = 1;                 // 1: the global similarity correction
   std::vector<int> camera_link_group_;  // per camera; -1: fixed (does not move)
   std::vector<int> point_link_group_;   // per point: the group of most of its rays
+  std::vector<int> point_link_index_;   // per point: its index in the link, or -1
   std::vector<int> link_obs_;           // observations a group similarity changes
   int link_dim_ = 0;                    // unknowns: 7 per group (less group 0 when free)
-  Eigen::MatrixXd link_n_;
-  Eigen::VectorXd link_b_, link_s_, link_d_;
+  // The groups' system (N, b, its solution s) and its coupling C to the
+  // link points' corrections (their 3x3 blocks D, right-hand sides e and
+  // corrections), which are eliminated: N - C D^-1 C^T (r, rb), solution x,
+  // Jacobi scaling d.
+  Eigen::MatrixXd link_n_, link_r_;
+  Eigen::VectorXd link_b_, link_s_, link_rb_, link_x_, link_d_;
+  Eigen::MatrixXd link_c_;
+  std::vector<Eigen::Matrix3d> link_point_n_, link_dinv_;
+  std::vector<Eigen::Vector3d> link_point_b_, link_point_s_;
+  std::vector<uint32_t> link_point_groups_;  // bit g: its C has rows in group column 7 g
   Eigen::LDLT<Eigen::MatrixXd> link_ldlt_;
   Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd> link_eig_;
   std::vector<Eigen::Vector3d> link_centre_;

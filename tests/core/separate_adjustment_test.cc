@@ -519,5 +519,69 @@ TEST(SeparateAdjuster, HistoryIsNotCarriedWhereItNoLongerApplies) {
   EXPECT_TRUE(SameIterates(history[0], history[1]));
 }
 
+// Weakly linked camera groups: the groups' similarities and the link
+// points' own corrections are solved together in every sweep (the link
+// points eliminated from the groups' system). Sweeps of the accelerated
+// method to within 1e-6 of the bundle adjustment's optimum, against the
+// goals (<= 12 cold, <= 8 warm): here 10, 6 and 7. With the link points
+// moved rigidly with the group of most of their rays (before), they took
+// 20, 11 and 12.
+TEST(SeparateAdjuster, WeaklyLinkedGroupsReachTheOptimumInFewSweeps) {
+  struct Case {
+    int cameras, points, groups, link;
+    SimDatum datum;
+    int control_group;
+    const char* start;
+    int max_sweeps;
+  };
+  for (const Case& c : {Case{8, 400, 2, 5, SimDatum::kFree, -1, "cold", 12},
+                        Case{8, 400, 2, 5, SimDatum::kFixedControl, 0, "warm", 8},
+                        Case{16, 1000, 4, 3, SimDatum::kFixedControl, -1, "warm", 8}}) {
+    SimOptions o;
+    o.cameras = c.cameras;
+    o.points = c.points;
+    o.layout = SimLayout::kRing;
+    o.datum = c.datum;
+    o.camera_groups = c.groups;
+    o.group_link_points = c.link;
+    o.control_group = c.control_group;
+    ASSERT_TRUE(ApplyStartPreset(c.start, &o).ok());
+    const SimulatedNetwork sim = SimulateNetwork(o).value();
+    const std::string name = std::to_string(c.cameras) + "x" + std::to_string(c.points) + " g" +
+                             std::to_string(c.groups) + "link" + std::to_string(c.link) + " " +
+                             c.start;
+    Network reference = sim.network;
+    AdjustmentOptions bundle;
+    bundle.method = Method::kBundle;
+    bundle.max_iterations = 100;
+    bundle.phi_tolerance = 1e-14;
+    bundle.compute_covariance = false;
+    const auto optimum = Adjust(&reference, bundle);
+    ASSERT_TRUE(optimum.ok()) << name;
+    const double phi_opt = optimum->summary.phi;
+
+    AdjustmentOptions options;
+    options.method = Method::kAccelerated;
+    options.max_iterations = 60;
+    options.phi_tolerance = 0;
+    options.compute_covariance = false;
+    SeparateAdjuster adjuster(options);
+    Network net = sim.network;
+    ASSERT_TRUE(adjuster.Prepare(net).ok()) << name;
+    ASSERT_EQ(adjuster.camera_link_groups(), c.groups) << name;
+    const Summary& summary = adjuster.Solve(&net).summary;
+    int sweeps = -1;
+    for (size_t k = 0; k < summary.history.size() && sweeps < 0; ++k) {
+      if ((summary.history[k].phi - phi_opt) / phi_opt <= 1e-6) sweeps = static_cast<int>(k) + 1;
+    }
+    std::printf("%s: %d sweeps to 1e-6 of the optimum (goal <= %d)\n", name.c_str(), sweeps,
+                c.max_sweeps);
+    EXPECT_GT(sweeps, 0) << name;
+    EXPECT_LE(sweeps, c.max_sweeps) << name;
+    // The same minimum as the bundle adjustment.
+    EXPECT_LE(std::abs(summary.phi - phi_opt), 1e-9 * phi_opt) << name;
+  }
+}
+
 }  // namespace
 }  // namespace sepadj
