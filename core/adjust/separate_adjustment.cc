@@ -10,7 +10,6 @@
 #include <cmath>
 #include <limits>
 #include <map>
-#include <numeric>
 #include <string>
 
 #include "core/adjust/pose_covariance.h"
@@ -710,9 +709,9 @@ void SeparateAdjuster::FindLinkGroups(const Network& network) {
   std::vector<int> link_points;
   for (int i = 0; i < n_points_; ++i) {
     if (similarity_mask_[i] == 0) continue;
-    std::fill(rays.begin(), rays.end(), 0);
-    for (int c : cameras_of_point[i]) rays[label[c]] = 1;
-    if (std::accumulate(rays.begin(), rays.end(), 0) >= 2) link_points.push_back(i);
+    uint32_t seen_by = 0;
+    for (int c : cameras_of_point[i]) seen_by |= 1u << label[c];
+    if (std::popcount(seen_by) >= 2) link_points.push_back(i);
   }
   if (static_cast<int>(link_points.size()) > kMaxFreeLinkPoints) link_points.clear();
   // Per link point: the groups of the system (their 7 columns) whose
@@ -739,9 +738,6 @@ void SeparateAdjuster::FindLinkGroups(const Network& network) {
   link_n_.setZero(ns, ns);
   link_b_.setZero(ns);
   link_s_.setZero(ns);
-  link_r_.setZero(ns, ns);
-  link_rb_.setZero(ns);
-  link_x_.setZero(ns);
   link_d_.setZero(ns);
   link_c_.setZero(ns, 3 * static_cast<int>(n_link));
   link_point_n_.assign(n_link, Eigen::Matrix3d::Zero());
@@ -888,8 +884,6 @@ bool SeparateAdjuster::GroupSimilarityCorrection(const Network& network, SweepFi
   // blocks, N_ss - C D^-1 C^T, b_s - C D^-1 e. A link point whose block is
   // singular (flagged, or all its link rays unused) is held.
   const int ns = link_dim_;
-  link_r_ = link_n_;
-  link_rb_ = link_b_;
   for (size_t k = 0; k < link_dinv_.size(); ++k) {
     Eigen::Matrix3d d = link_point_n_[k];
     for (int q = 0; q < 3; ++q) {
@@ -910,10 +904,10 @@ bool SeparateAdjuster::GroupSimilarityCorrection(const Network& network, SweepFi
     for (uint32_t ga = seen_by; ga != 0; ga &= ga - 1) {
       const int a = std::countr_zero(ga);
       cd[a].noalias() = link_c_.block<7, 3>(7 * a, 3 * k) * dinv;
-      link_rb_.segment<7>(7 * a).noalias() -= cd[a] * link_point_b_[k];
+      link_b_.segment<7>(7 * a).noalias() -= cd[a] * link_point_b_[k];
       for (uint32_t gb = seen_by; gb != 0; gb &= gb - 1) {
         const int b = std::countr_zero(gb);
-        link_r_.block<7, 7>(7 * a, 7 * b).noalias() -=
+        link_n_.block<7, 7>(7 * a, 7 * b).noalias() -=
             cd[a] * link_c_.block<7, 3>(7 * b, 3 * k).transpose();
       }
     }
@@ -921,37 +915,37 @@ bool SeparateAdjuster::GroupSimilarityCorrection(const Network& network, SweepFi
   // Jacobi-scaled, as the global correction: the pivoted LDL^T, the
   // pseudo-inverse when it says the system is near singular.
   for (int q = 0; q < ns; ++q) {
-    const double nqq = link_r_(q, q);
+    const double nqq = link_n_(q, q);
     link_d_[q] = nqq > 0 ? 1.0 / std::sqrt(nqq) : 0.0;
   }
   if (!(link_d_.maxCoeff() > 0)) return false;
   for (int c = 0; c < ns; ++c) {
-    for (int r = 0; r < ns; ++r) link_r_(r, c) *= link_d_[r] * link_d_[c];
+    for (int r = 0; r < ns; ++r) link_n_(r, c) *= link_d_[r] * link_d_[c];
   }
-  link_rb_.array() *= link_d_.array();
-  link_ldlt_.compute(link_r_);
+  link_b_.array() *= link_d_.array();
+  link_ldlt_.compute(link_n_);
   const auto pivots = link_ldlt_.vectorD();
   if (link_ldlt_.info() == Eigen::Success && pivots.minCoeff() > 1e-8 * pivots.maxCoeff()) {
-    link_x_ = link_ldlt_.solve(link_rb_);
+    link_s_ = link_ldlt_.solve(link_b_);
   } else {
-    link_eig_.compute(link_r_);
+    link_eig_.compute(link_n_);
     const double cutoff = 1e-10 * link_eig_.eigenvalues().maxCoeff();
-    link_x_.noalias() = link_eig_.eigenvectors().transpose() * link_rb_;
+    link_s_.noalias() = link_eig_.eigenvectors().transpose() * link_b_;
     for (int q = 0; q < ns; ++q) {
       const double lambda = link_eig_.eigenvalues()[q];
-      link_x_[q] = lambda > cutoff ? link_x_[q] / lambda : 0.0;
+      link_s_[q] = lambda > cutoff ? link_s_[q] / lambda : 0.0;
     }
-    link_rb_.noalias() = link_eig_.eigenvectors() * link_x_;
-    link_x_ = link_rb_;
+    link_b_.noalias() = link_eig_.eigenvectors() * link_s_;
+    link_s_ = link_b_;
   }
-  link_x_.array() *= link_d_.array();
-  link_s_ = -link_x_;
+  link_s_.array() *= -link_d_.array();
+  // The link points follow: d_p = -D^-1 (e + C^T s).
   bool finite = link_s_.allFinite();
   for (size_t k = 0; k < link_dinv_.size(); ++k) {
     Eigen::Vector3d e = link_point_b_[k];
     for (uint32_t ga = link_point_groups_[k]; ga != 0; ga &= ga - 1) {
       const int a = std::countr_zero(ga);
-      e.noalias() -= link_c_.block<7, 3>(7 * a, 3 * k).transpose() * link_x_.segment<7>(7 * a);
+      e.noalias() += link_c_.block<7, 3>(7 * a, 3 * k).transpose() * link_s_.segment<7>(7 * a);
     }
     link_point_s_[k] = -(link_dinv_[k] * e);
     finite = finite && link_point_s_[k].allFinite();

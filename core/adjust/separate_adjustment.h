@@ -325,13 +325,12 @@ class SeparateAdjuster {
   std::vector<int> point_link_index_;   // per point: its index in the link, or -1
   std::vector<int> link_obs_;           // observations a group similarity changes
   int link_dim_ = 0;                    // unknowns: 7 per group (less group 0 when free)
-  // The groups' system (N, b, its solution s) and its coupling C to the
-  // link points' corrections (their 3x3 blocks D, right-hand sides e and
-  // corrections), which are eliminated: N - C D^-1 C^T (r, rb), solution x,
-  // Jacobi scaling d.
-  Eigen::MatrixXd link_n_, link_r_;
-  Eigen::VectorXd link_b_, link_s_, link_rb_, link_x_, link_d_;
-  Eigen::MatrixXd link_c_;
+  // The groups' system (N, b; reduced in place by the link points, then
+  // Jacobi-scaled by d; its solution s) and its coupling C to the link
+  // points' corrections (their 3x3 blocks D, D^-1, right-hand sides e and
+  // corrections).
+  Eigen::MatrixXd link_n_, link_c_;
+  Eigen::VectorXd link_b_, link_s_, link_d_;
   std::vector<Eigen::Matrix3d> link_point_n_, link_dinv_;
   std::vector<Eigen::Vector3d> link_point_b_, link_point_s_;
   std::vector<uint32_t> link_point_groups_;  // bit g: its C has rows in group column 7 g
