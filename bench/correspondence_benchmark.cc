@@ -75,21 +75,25 @@ const Scene& GetScene() {
       s.cameras.push_back(c);
     }
     for (int i = 0; i < kTargets + kControl; ++i) {
-      s.targets.push_back({1000 + i, Eigen::Vector3d(rng.Uniform(-450, 450), rng.Uniform(-450, 450),
-                                                     rng.Uniform(-250, 250))});
+      const double z = rng.Uniform(-250, 250);  // (z, y, x: core/sim/rng.h)
+      const double y = rng.Uniform(-450, 450);
+      const double x = rng.Uniform(-450, 450);
+      s.targets.push_back({1000 + i, Eigen::Vector3d(x, y, z)});
     }
     for (const Camera& c : s.cameras) {
       std::vector<Detection> d;
       for (const KnownTarget& t : s.targets) {
         Detection det;
+        const double nv = rng.Normal(), nu = rng.Normal();  // (rng.h)
         det.uv = *Project(c.intrinsics, c.cam_from_world * t.point_in_world) +
-                 Eigen::Vector2d(rng.Normal(), rng.Normal()) * 0.03;
+                 Eigen::Vector2d(nu, nv) * 0.03;
         det.sigma_px = Eigen::Vector2d::Constant(0.03);
         d.push_back(det);
       }
       for (int x = 0; x < 10; ++x) {
         Detection det;
-        det.uv = Eigen::Vector2d(rng.Uniform(2, c.width - 3), rng.Uniform(2, c.height - 3));
+        const double v = rng.Uniform(2, c.height - 3), u = rng.Uniform(2, c.width - 3);
+        det.uv = Eigen::Vector2d(u, v);
         det.sigma_px = Eigen::Vector2d::Constant(0.03);
         d.push_back(det);
       }

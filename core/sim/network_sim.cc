@@ -462,8 +462,10 @@ Result<SimulatedNetwork> SimulateNetwork(const SimOptions& o) {
         return Error{"simulation: cannot place target " + std::to_string(j + 1) +
                      " where two cameras see it; increase distance or the image size"};
       }
-      xyz[j] = Eigen::Vector3d(rng.Uniform(-half, half), rng.Uniform(-half, half),
-                               rng.Uniform(-half_depth, half_depth));
+      const double z = rng.Uniform(-half_depth, half_depth);  // (z, y, x: rng.h)
+      const double y = rng.Uniform(-half, half);
+      const double x = rng.Uniform(-half, half);
+      xyz[j] = Eigen::Vector3d(x, y, z);
       region[j] = RegionOf(group_azimuth, xyz[j]);
       visible[j].clear();
       for (int c = 0; c < o.cameras; ++c) {

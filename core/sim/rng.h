@@ -3,6 +3,13 @@
 // distributions, whose output the standard leaves to the library), so a seed
 // gives the same sequence on any platform.
 //
+// And with any compiler, if the draws are sequenced: one per statement or
+// declarator, never two in one argument list (whose order the standard
+// leaves open: GCC evaluates the arguments right to left, Clang left to
+// right). Where the code once drew inside an argument list, the draws now
+// keep the order GCC gave them (last argument first), so that every seed
+// gives the data, and the figures recorded with them, that it gave before.
+//
 // Not thread-safe (one generator per thread); allocation-free.
 #pragma once
 

@@ -439,7 +439,8 @@ Result<TargetField> MakeTargetField(const TargetFieldOptions& o) {
     t.disc.center_in_world = *x;
     t.disc.diameter = rng.Uniform(o.min_diameter_px, o.max_diameter_px) * x->z() / focal_px;
     const Eigen::Vector3d toward = -x->normalized();
-    Eigen::Vector3d axis = toward.cross(Eigen::Vector3d(rng.Normal(), rng.Normal(), rng.Normal()));
+    const double az = rng.Normal(), ay = rng.Normal(), ax = rng.Normal();  // (rng.h)
+    Eigen::Vector3d axis = toward.cross(Eigen::Vector3d(ax, ay, az));
     axis.normalize();
     const double tilt = rng.Uniform(0, o.max_tilt_deg) * std::numbers::pi / 180;
     t.disc.normal_in_world = Eigen::AngleAxisd(tilt, axis) * toward;
@@ -450,8 +451,9 @@ Result<TargetField> MakeTargetField(const TargetFieldOptions& o) {
   for (int cell = 0; cell < cells; ++cell) {
     const Eigen::Vector2d center(kFieldInsetPx + (cell % cols + 0.5) * cell_w,
                                  kFieldInsetPx + (cell / cols + 0.5) * cell_h);
-    const Eigen::Vector2d uv = center + Eigen::Vector2d(rng.Uniform(-jitter_w, jitter_w),
-                                                        rng.Uniform(-jitter_h, jitter_h));
+    const double jv = rng.Uniform(-jitter_h, jitter_h);  // (v, u: rng.h)
+    const double ju = rng.Uniform(-jitter_w, jitter_w);
+    const Eigen::Vector2d uv = center + Eigen::Vector2d(ju, jv);
     const double angle = rng.Uniform(0, std::numbers::pi);
     switch (kinds[cell]) {
       case 0: {

@@ -67,7 +67,11 @@ const output::FrameOutput& NetworkFramePipeline::SolveFrame(uint64_t sequence,
     Observation& o = network_.observations[i];
     o.uv = observed_uv_[i];
     if (options_.noise_px > 0) {
-      o.uv += options_.noise_px * Eigen::Vector2d(noise_(rng_), noise_(rng_));
+      // (v, u: one draw per statement, in the order GCC took the arguments
+      // of the call this was, so that a seed gives the frames it gave.)
+      const double nv = noise_(rng_);
+      const double nu = noise_(rng_);
+      o.uv += options_.noise_px * Eigen::Vector2d(nu, nv);
     }
   }
   const Clock::time_point solve_start = Clock::now();

@@ -20,6 +20,7 @@
 #include "core/adjust/adjustment.h"
 #include "core/geometry/helmert.h"
 #include "core/geometry/rotation.h"
+#include "tests/support/draws.h"
 
 namespace sepadj {
 
@@ -121,7 +122,9 @@ TestNetwork MakeNetwork(const Spec& spec) {
   for (int i = 0; i < spec.points; ++i) {
     Point p;
     p.id = 1000 + i;
-    p.xyz = Eigen::Vector3d(500 * uniform(rng), 500 * uniform(rng), 150 * uniform(rng));
+    // One draw per declarator, z first (core/sim/rng.h).
+    const double z = 150 * uniform(rng), y = 500 * uniform(rng), x = 500 * uniform(rng);
+    p.xyz = Eigen::Vector3d(x, y, z);
     truth.points.push_back(p);
   }
   for (int i = 0; i < spec.points; ++i) {
@@ -139,17 +142,15 @@ TestNetwork MakeNetwork(const Spec& spec) {
   }
   Network start = truth;
   for (Observation& o : start.observations) {
-    o.uv += spec.noise_px * Eigen::Vector2d(normal(rng), normal(rng));
+    o.uv += spec.noise_px * test::Draws<2>([&] { return normal(rng); });
   }
-  for (Point& p : start.points) {
-    p.xyz += spec.point_error * Eigen::Vector3d(normal(rng), normal(rng), normal(rng));
-  }
+  for (Point& p : start.points)
+    p.xyz += spec.point_error * test::Draws<3>([&] { return normal(rng); });
   for (Camera& c : start.cameras) {
     const Eigen::Vector3d center =
         c.cam_from_world.Center() +
-        spec.position_error * Eigen::Vector3d(normal(rng), normal(rng), normal(rng));
-    const Eigen::Vector3d axis =
-        Eigen::Vector3d(normal(rng), normal(rng), normal(rng)).normalized();
+        spec.position_error * test::Draws<3>([&] { return normal(rng); });
+    const Eigen::Vector3d axis = test::Draws<3>([&] { return normal(rng); }).normalized();
     c.cam_from_world.rotation =
         RotationFromVector(spec.angle_error_deg * kDeg * axis) * c.cam_from_world.rotation;
     c.cam_from_world.translation = -c.cam_from_world.rotation * center;
@@ -615,7 +616,7 @@ TEST(BundleAdjustment, WeightedControlPointDatum) {
     Point& p = net.points[i];
     p.is_control = true;
     p.control.sigma = Eigen::Vector3d::Constant(0.02);
-    p.control.xyz = t.truth.points[i].xyz + Eigen::Vector3d(normal(rng), normal(rng), normal(rng));
+    p.control.xyz = t.truth.points[i].xyz + test::Draws<3>([&] { return normal(rng); });
   }
   const Solution s = SolveOrDie(&net);
   ASSERT_TRUE(s.summary.converged);
@@ -822,7 +823,7 @@ void MonteCarlo(bool free_network) {
         net.points[i].control.xyz = net.points[i].xyz;
       }
     }
-    for (Observation& o : net.observations) o.uv += Eigen::Vector2d(normal(rng), normal(rng));
+    for (Observation& o : net.observations) o.uv += test::Draws<2>([&] { return normal(rng); });
     Solution s;
     ASSERT_TRUE(BundleAdjust(&net, {}, &s).ok());
     ASSERT_TRUE(s.summary.converged);

@@ -677,8 +677,10 @@ TEST(CentroidDetector, ComponentsFollowTheLocalThresholdsInBothFormats) {
   cv::Mat level(h, w, CV_32S);
   for (int v = 0; v < h; ++v) {
     for (int u = 0; u < w; ++u) {
-      level.at<int>(v, u) = 10 + u / 3 + v / 5 + static_cast<int>(rng.Uniform(0, 3)) +
-                            (rng.Bernoulli(0.25) ? static_cast<int>(rng.Uniform(0, 60)) : 0);
+      // (One draw per statement: the operands of + are unsequenced.)
+      const int jitter = static_cast<int>(rng.Uniform(0, 3));
+      const int speck = rng.Bernoulli(0.25) ? static_cast<int>(rng.Uniform(0, 60)) : 0;
+      level.at<int>(v, u) = 10 + u / 3 + v / 5 + jitter + speck;
     }
   }
   for (const int scale : {1, 16}) {

@@ -36,6 +36,7 @@
 #include "core/pipeline/measurement_pipeline.h"
 #include "core/sim/rng.h"
 #include "tests/support/allocation_counter.h"
+#include "tests/support/draws.h"
 #include "tests/support/rendered_cell.h"
 
 namespace sepadj {
@@ -94,9 +95,10 @@ Scene MakeScene(const Spec& spec) {
     c.intrinsics[opencv_index::kK2] = 0.01;
     const double a = 2 * kPi * j / spec.cameras;
     const double r = 2200 + 800.0 * j / std::max(1, spec.cameras - 1);
+    const Eigen::Vector2d aim = test::Draws<2>([&] { return rng.Uniform(-50, 50); });
     c.cam_from_world =
         LookAt(Eigen::Vector3d(r * std::cos(a), r * std::sin(a), 900 + 150 * (j % 2)),
-               Eigen::Vector3d(rng.Uniform(-50, 50), rng.Uniform(-50, 50), 0));
+               Eigen::Vector3d(aim.x(), aim.y(), 0));
     s.cameras.push_back(c);
   }
   if (spec.bump_camera >= 0) {
@@ -106,12 +108,14 @@ Scene MakeScene(const Spec& spec) {
     s.bumped_pose = {d * p.rotation, d * p.translation};  // turned about its centre
   }
   for (int i = 0; i < spec.control; ++i) {
-    s.xyz.emplace_back(rng.Uniform(-700, 700), rng.Uniform(-700, 700), rng.Uniform(-300, 300));
+    const double z = rng.Uniform(-300, 300), y = rng.Uniform(-700, 700), x = rng.Uniform(-700, 700);
+    s.xyz.emplace_back(x, y, z);  // (z first: tests/support/draws.h)
     s.appears.push_back(0);
   }
   const int total = spec.control + spec.part + spec.fresh;
   for (int i = spec.control; i < total; ++i) {
-    s.xyz.emplace_back(rng.Uniform(-450, 450), rng.Uniform(-450, 450), rng.Uniform(-250, 250));
+    const double z = rng.Uniform(-250, 250), y = rng.Uniform(-450, 450), x = rng.Uniform(-450, 450);
+    s.xyz.emplace_back(x, y, z);
     // New targets appear from a tenth of the sequence on, spread over it.
     s.appears.push_back(i < s.n_cell() ? 0
                                        : spec.frames / 10 +
@@ -182,14 +186,15 @@ FrameDets Simulate(const Scene& s, int k, Rng& rng) {
         continue;
       }
       Detection det;
-      det.uv = *uv + Eigen::Vector2d(rng.Normal(), rng.Normal()) * kNoise;
+      det.uv = *uv + test::Draws<2>([&] { return rng.Normal(); }) * kNoise;
       det.sigma_px = Eigen::Vector2d::Constant(kNoise);
       d.push_back(det);
       t.push_back(i);
     }
     for (int x = 0; x < 10; ++x) {  // distractors: glints anywhere
       Detection det;
-      det.uv = Eigen::Vector2d(rng.Uniform(2, c.width - 3), rng.Uniform(2, c.height - 3));
+      const double v = rng.Uniform(2, c.height - 3), u = rng.Uniform(2, c.width - 3);
+      det.uv = Eigen::Vector2d(u, v);
       det.sigma_px = Eigen::Vector2d::Constant(kNoise);
       d.push_back(det);
       t.push_back(-1);

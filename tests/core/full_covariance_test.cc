@@ -17,6 +17,7 @@
 #include "core/adjust/adjustment.h"
 #include "core/adjust/bundle_adjustment.h"
 #include "core/sim/network_sim.h"
+#include "tests/support/draws.h"
 
 namespace sepadj {
 namespace {
@@ -396,7 +397,9 @@ TEST(FullCovariance, MonteCarloScatterAtAcceleratedSolutionMatchesPrediction) {
     std::mt19937_64 rng(1000 + run);
     std::normal_distribution<double> normal(0.0, kNoise);
     Network net = sim->network;
-    for (Observation& obs : net.observations) obs.uv += Eigen::Vector2d(normal(rng), normal(rng));
+    for (Observation& obs : net.observations) {
+      obs.uv += test::Draws<2>([&] { return normal(rng); });
+    }
     Solution s = Accelerated(&net, 1000);
     ASSERT_EQ(s.summary.method, Method::kAccelerated);
     sweeps += s.summary.iterations;

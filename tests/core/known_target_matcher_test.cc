@@ -7,6 +7,7 @@
 
 #include "core/sim/rng.h"
 #include "tests/support/allocation_counter.h"
+#include "tests/support/draws.h"
 
 namespace sepadj {
 namespace {
@@ -30,7 +31,8 @@ std::vector<KnownTarget> Targets(int count, int pairs, double pair_px, Rng* rng)
         {i + 1, {rng->Uniform(-0.4, 0.4), rng->Uniform(-0.3, 0.3), rng->Uniform(0.9, 1.1)}});
   }
   for (int i = 0; i < pairs; ++i) {
-    const Eigen::Vector3d a(rng->Uniform(-0.4, 0.4), rng->Uniform(-0.3, 0.3), 1.0);
+    const double y = rng->Uniform(-0.3, 0.3), x = rng->Uniform(-0.4, 0.4);  // (draws.h)
+    const Eigen::Vector3d a(x, y, 1.0);
     targets.push_back({1000 + 2 * i, a});
     targets.push_back({1001 + 2 * i, a + Eigen::Vector3d(pair_px / 1100, 0, 0)});
   }
@@ -51,18 +53,20 @@ TEST(KnownTargetMatcher, NoWrongLabelsAmbiguousLeftOut) {
     // targets, seen from a pose the matcher knows only to ~0.3 px, and 30
     // distractors.
     Rigid3 truth;
-    truth.translation = Eigen::Vector3d(rng.Normal() * 3e-4, rng.Normal() * 3e-4, 0);
+    const Eigen::Vector2d shift = test::Draws<2>([&] { return rng.Normal() * 3e-4; });
+    truth.translation = Eigen::Vector3d(shift.x(), shift.y(), 0);
     std::vector<Eigen::Vector2d> detections;
     std::vector<int64_t> source;
     for (const KnownTarget& t : targets) {
       if (rng.Uniform() < 0.05) continue;
       const auto uv = Project(k, truth * t.point_in_world);
       ASSERT_TRUE(uv);
-      detections.push_back(*uv + Eigen::Vector2d(rng.Normal(), rng.Normal()) * 0.05);
+      detections.push_back(*uv + test::Draws<2>([&] { return rng.Normal(); }) * 0.05);
       source.push_back(t.id);
     }
     for (int i = 0; i < 30; ++i) {
-      detections.emplace_back(rng.Uniform(0, 1024), rng.Uniform(0, 768));
+      const double v = rng.Uniform(0, 768), u = rng.Uniform(0, 1024);
+      detections.emplace_back(u, v);
       source.push_back(-1);
     }
     ASSERT_TRUE(matcher->Match(k, Rigid3{}, 1024, 768, targets, detections).ok());

@@ -17,6 +17,7 @@
 #include "core/geometry/rotation.h"
 #include "core/sim/network_sim.h"
 #include "tests/support/allocation_counter.h"
+#include "tests/support/draws.h"
 
 namespace sepadj {
 namespace {
@@ -376,14 +377,14 @@ Network NextFrame(const SimulatedNetwork& sim, const Network& previous, uint64_t
   std::normal_distribution<double> normal(0.0, 1.0);
   Network moved = sim.truth;
   for (Point& p : moved.points) {
-    if (!p.is_control) p.xyz += 0.05 * Eigen::Vector3d(normal(rng), normal(rng), normal(rng));
+    if (!p.is_control) p.xyz += 0.05 * test::Draws<3>([&] { return normal(rng); });
   }
   Network frame = previous;
   for (Observation& o : frame.observations) {
     const Camera& c = moved.cameras[o.camera];
     const auto uv = Project(c.intrinsics, c.cam_from_world * moved.points[o.point].xyz);
     EXPECT_TRUE(uv.has_value());
-    if (uv) o.uv = *uv + o.sigma_px.cwiseProduct(Eigen::Vector2d(normal(rng), normal(rng)));
+    if (uv) o.uv = *uv + o.sigma_px.cwiseProduct(test::Draws<2>([&] { return normal(rng); }));
   }
   return frame;
 }
