@@ -2,6 +2,7 @@
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cmath>
 #include <cstdio>
 
@@ -47,7 +48,7 @@ TEST(KnownTargetMatcher, NoWrongLabelsAmbiguousLeftOut) {
   const std::vector<KnownTarget> targets = Targets(300, 5, 0.5, &rng);
   Result<KnownTargetMatcher> matcher = KnownTargetMatcher::Create(MatchOptions{}, 400, 400);
   ASSERT_TRUE(matcher.ok());
-  int total_matched = 0, total_ambiguous = 0, pairs_matched = 0;
+  int total_matched = 0, total_ambiguous = 0, pairs_matched = 0, stand_ins = 0;
   for (int frame = 0; frame < 50; ++frame) {
     // The detections: the true images (noise 0.05 px) of 95% of the
     // targets, seen from a pose the matcher knows only to ~0.3 px, and 30
@@ -72,7 +73,16 @@ TEST(KnownTargetMatcher, NoWrongLabelsAmbiguousLeftOut) {
     ASSERT_TRUE(matcher->Match(k, Rigid3{}, 1024, 768, targets, detections).ok());
     std::vector<int> used(detections.size(), 0);
     for (const TargetMatch& m : matcher->matches()) {
-      EXPECT_EQ(source[m.detection], targets[m.target].id) << "wrong label, frame " << frame;
+      const int64_t id = targets[m.target].id;
+      // A distractor where a target whose own image is missing projects,
+      // with nothing else in the gate, is that target to any one-view rule
+      // (~30 distractors x ~15 missing targets x the gate's 28 px^2 over
+      // 0.79 Mpx: ~0.017 a frame). The pipeline's adjustment judges such a
+      // ray by its residual. Any other wrong label is a fault.
+      const bool stand_in =
+          source[m.detection] == -1 && std::find(source.begin(), source.end(), id) == source.end();
+      stand_ins += stand_in;
+      if (!stand_in) EXPECT_EQ(source[m.detection], id) << "wrong label, frame " << frame;
       EXPECT_EQ(++used[m.detection], 1);
       EXPECT_LE(m.distance_px, MatchOptions{}.gate_px);
       pairs_matched += targets[m.target].id >= 1000;
@@ -83,8 +93,11 @@ TEST(KnownTargetMatcher, NoWrongLabelsAmbiguousLeftOut) {
     total_matched += s.matched;
     total_ambiguous += s.ambiguous;
   }
-  std::printf("  50 frames: %d matched, %d ambiguous left out (close pairs: %d of 500 matched)\n",
-              total_matched, total_ambiguous, pairs_matched);
+  std::printf(
+      "  50 frames: %d matched, %d ambiguous left out (close pairs: %d of 500 matched), %d "
+      "distractors standing in for a missing target\n",
+      total_matched, total_ambiguous, pairs_matched, stand_ins);
+  EXPECT_LE(stand_ins, 5);      // ~0.8 expected: P(> 5) ~ 3e-4
   EXPECT_EQ(pairs_matched, 0);  // closer than the gate: always left out
   EXPECT_GE(total_ambiguous, 50 * 10 * 9 / 10);
   // ~95% of the 300 single targets seen, minus the few near a distractor.
