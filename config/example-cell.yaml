@@ -116,6 +116,9 @@ correspondence:
   new_targets: 64                    # 0..4096 targets not listed here, found by multi-view
                                      # matching and given new ids (0: off, the default)
   new_target_timeout: 10             # frame sets unseen before a new target's id is retired
+  max_ray_residual_ratio: 10         # 0 (off), or > 1: a ray this many times the median
+                                     # normalised residual off its target loses its label
+                                     # (a target standing in for one whose image is missing)
 
 outputs:
   dds:

@@ -42,6 +42,9 @@ Status PipelineOptions::Validate() const {
   if (!(min_sigma_px > 0)) return Error{"min_sigma_px must be positive"};
   if (Status s = multiview.Validate(); !s.ok()) return Error{"new targets: " + s.message()};
   if (max_new_targets < 0) return Error{"max_new_targets must be >= 0"};
+  if (!(max_ray_residual_ratio == 0 || max_ray_residual_ratio > 1)) {
+    return Error{"max_ray_residual_ratio must be 0 (off) or > 1"};
+  }
   if (new_target_timeout < 1) return Error{"new_target_timeout must be >= 1"};
   if (max_new_candidates < 0) return Error{"max_new_candidates must be >= 0"};
   if (!(bump.max_matched_fraction >= 0 && bump.max_matched_fraction < 1) ||
@@ -144,6 +147,10 @@ Result<std::unique_ptr<MeasurementPipeline>> MeasurementPipeline::Create(
     }
   }
   p->active_.assign(net.observations.size(), 0);
+  p->obs_detection_.assign(net.observations.size(), -1);
+  p->gross_.reserve(p->points_);
+  p->gross_count_.assign(net.cameras.size(), 0);
+  p->camera_rays_.assign(net.cameras.size(), 0);
   Result<std::vector<CentroidDetector>> detectors = MakeDetectors(options.detector, net.cameras);
   if (!detectors.ok()) return detectors.error();
   p->detectors_ = std::move(detectors.value());
@@ -512,6 +519,7 @@ const output::FrameOutput& MeasurementPipeline::Measure(Clock0 t0, Clock0 t1,
       obs.uv = d.uv;
       obs.sigma_px = d.sigma_px.cwiseMax(options_.min_sigma_px);
       active_[o] = 1;
+      obs_detection_[o] = m.detection;
       labels_[static_cast<size_t>(j) * max_d + m.detection] = known_[i].id;
     }
   }
@@ -580,6 +588,7 @@ const output::FrameOutput& MeasurementPipeline::Measure(Clock0 t0, Clock0 t1,
           obs.uv = det.uv;
           obs.sigma_px = det.sigma_px.cwiseMax(options_.min_sigma_px);
           active_[j * points_ + slot] = 1;
+          obs_detection_[j * points_ + slot] = k;
           labels_[static_cast<size_t>(j) * max_d + k] = id;
         }
       }
@@ -659,6 +668,20 @@ const output::FrameOutput& MeasurementPipeline::Measure(Clock0 t0, Clock0 t1,
       std::fill_n(active_.begin() + static_cast<ptrdiff_t>(j) * points_, points_, 0);
       std::fill_n(labels_.begin() + static_cast<ptrdiff_t>(j) * max_d, label_count_[j], kNoTarget);
     }
+    RestoreStateBeforeSolve();
+    cameras_used = CamerasUsed();
+    adjuster_.SetTimeBudget(budget_rest());
+    solved = &adjuster_.Solve(&network_, active_);
+    JudgeResiduals(*solved, false);
+  }
+  // Rays that miss their targets (a label one view could not tell from
+  // another): withdrawn, and the set solved again without them.
+  if (options_.max_ray_residual_ratio > 0 && solved->summary.iterations > 0 &&
+      !options_.bump.enabled) {
+    JudgeResiduals(*solved, false);  // (the reference level, not judged above)
+  }
+  if (options_.max_ray_residual_ratio > 0 && solved->summary.iterations > 0 &&
+      WithdrawGrossRays(*solved) > 0) {
     RestoreStateBeforeSolve();
     cameras_used = CamerasUsed();
     adjuster_.SetTimeBudget(budget_rest());
@@ -925,6 +948,47 @@ double MeasurementPipeline::CandidateResidualMedian(int j) noexcept {
     scratch[n++] = m.distance_px / std::sqrt(0.5 * sigma.squaredNorm());
   }
   return n > 0 ? Median(scratch, n) : -1;
+}
+
+int MeasurementPipeline::WithdrawGrossRays(const Solution& s) noexcept {
+  const int n_cameras = cameras();
+  const double limit = options_.max_ray_residual_ratio * std::max(residual_reference_, 1.0);
+  const int max_d = max_detections_;
+  std::fill(gross_count_.begin(), gross_count_.end(), 0);
+  std::fill(camera_rays_.begin(), camera_rays_.end(), 0);
+  gross_.clear();
+  // Per target its worst ray only: a wrong ray pulls the target, and with
+  // it the residuals of its sound rays.
+  for (int i = 0; i < points_; ++i) {
+    double worst = limit;
+    int worst_o = -1;
+    for (int j = 0; j < n_cameras; ++j) {
+      const int o = j * points_ + i;
+      if (!camera_ok_[j] || bumped_[j] || !active_[o] || !s.observations[o].used) continue;
+      ++camera_rays_[j];
+      const double r =
+          s.observations[o].residual_px.cwiseQuotient(network_.observations[o].sigma_px).norm();
+      if (r > worst) {
+        worst = r;
+        worst_o = o;
+      }
+    }
+    if (worst_o < 0) continue;
+    gross_.push_back(worst_o);
+    ++gross_count_[worst_o / points_];
+  }
+  int withdrawn = 0;
+  for (const int o : gross_) {
+    const int j = o / points_;
+    // More than a slip of labelling: the camera's (judged above).
+    if (gross_count_[j] > std::max(2, camera_rays_[j] / 50)) continue;
+    active_[o] = 0;
+    const int d = obs_detection_[o];
+    if (d >= 0 && d < label_count_[j]) labels_[static_cast<size_t>(j) * max_d + d] = kNoTarget;
+    ++withdrawn;
+  }
+  withdrawn_labels_ += withdrawn;
+  return withdrawn;
 }
 
 void MeasurementPipeline::RestoreStateBeforeSolve() noexcept {

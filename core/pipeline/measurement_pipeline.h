@@ -98,6 +98,20 @@
 // Judged with at least bump.min_projected observations per camera and at
 // least three cameras judged.
 //
+// A label is checked by the other rays of its target too. One view cannot
+// tell a target from whatever lies in its gate while its own image is
+// missing (occluded, dropped): a new target not yet known, a glint. Such a
+// ray misses the target the others intersect by up to the gate (~50 sigma
+// for 1.5 px). After the solve (and after the cameras above), every ray
+// whose normalised residual |v / sigma_px| is above max_ray_residual_ratio
+// x the median of the cameras' medians (at least 1) loses its label, and
+// the frame set is solved again without those rays, from the state before
+// the solve. Not in a camera with more of them than max(2, 2 %) of its
+// rays (that is the camera's fault, for the tests above). Such a ray would
+// otherwise reach its target's published coordinates (the adjustment's
+// own outlier flags only flag it); a detection freed so is not searched
+// for new targets before the next frame set. Counted: withdrawn_labels().
+//
 // ProcessDetections() runs the same stages from given detections (no
 // centroiding): tests and benchmarks drive correspondence and adjustment
 // with it.
@@ -163,6 +177,10 @@ struct PipelineOptions {
   // slot is freed, candidate detections per camera (a camera with more
   // unused detections takes no part in that frame set's search).
   int max_new_targets = 64;
+  // A labelled ray this many times the median normalised residual (at
+  // least 1) off its target after the solve is withdrawn (see above);
+  // 0: never.
+  double max_ray_residual_ratio = 10;
   MultiViewOptions multiview;
   int new_target_timeout = 10;
   int max_new_candidates = 1024;
@@ -230,6 +248,9 @@ class MeasurementPipeline {
   bool camera_bumped(int camera) const { return bumped_[camera] != 0; }
   // Re-orientations accepted so far (all cameras).
   int reorientations() const { return reorientations_; }
+  // Labels withdrawn so far because their ray missed its target (all
+  // cameras; see max_ray_residual_ratio).
+  long withdrawn_labels() const { return withdrawn_labels_; }
   // Per camera, from the last frame set: the median of its normalised
   // residuals |v / sigma_px| after the solve (-1: not judged; never with
   // bump detection off), and the median of the judged cameras' medians.
@@ -381,6 +402,17 @@ class MeasurementPipeline {
   std::vector<Backoff> job_backoff_;  // per camera: its re-orientation jobs
   Backoff search_backoff_;            // the misfit search
   int reorientations_ = 0;
+  long withdrawn_labels_ = 0;
+  // Per observation (j * points + i): the detection of camera j it was
+  // made from in this frame set.
+  std::vector<int32_t> obs_detection_;
+  // Rays that missed their target this frame set (observation indices),
+  // and per camera their count and its rays.
+  std::vector<int32_t> gross_;
+  std::vector<int> gross_count_, camera_rays_;
+  // Withdraws the labels of the rays that miss their targets in `s` (see
+  // max_ray_residual_ratio); how many.
+  int WithdrawGrossRays(const Solution& s) noexcept;
   enum : int { kMailIdle, kMailPosted, kMailDone };
   std::atomic<int> mail_{kMailIdle};
   int job_camera_ = -1;

@@ -754,12 +754,25 @@ void CellParser::ParseSync(const YAML::Node& node, const std::string& path, Sync
 
 void CellParser::ParseCorrespondence(const YAML::Node& node, const std::string& path,
                                      CorrespondenceConfig* c) {
-  if (!c_.Mapping(node, path, {"gate_px", "new_targets", "new_target_timeout"})) return;
+  if (!c_.Mapping(node, path,
+                  {"gate_px", "new_targets", "new_target_timeout", "max_ray_residual_ratio"})) {
+    return;
+  }
   auto get = [&](std::string_view key) { return c_.Get(node, path, key); };
   Set(c_.Number(get("gate_px"), KeyPath(path, "gate_px"), NumberRule::Positive()), &c->gate_px);
   Set(c_.Integer(get("new_targets"), KeyPath(path, "new_targets"), 0, 4096), &c->new_targets);
   Set(c_.Integer(get("new_target_timeout"), KeyPath(path, "new_target_timeout"), 1, 100000),
       &c->new_target_timeout);
+  const YAML::Node ratio = get("max_ray_residual_ratio");
+  const std::string ratio_path = KeyPath(path, "max_ray_residual_ratio");
+  if (const std::optional<double> v = c_.Number(ratio, ratio_path, NumberRule::NonNegative())) {
+    if (*v != 0 && *v <= 1) {
+      c_.Report(ratio.Mark(), ratio_path,
+                "expected 0 (off) or a ratio above 1, got '" + ratio.as<std::string>() + "'");
+    } else {
+      c->max_ray_residual_ratio = *v;
+    }
+  }
 }
 
 void CellParser::ParseOutputs(const YAML::Node& node, const std::string& path, OutputsConfig* o) {

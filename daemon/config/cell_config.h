@@ -160,6 +160,10 @@ struct CorrespondenceConfig {
   // matching and given new ids (above every cell id); 0: off.
   int new_targets = 0;          // 0..4096
   int new_target_timeout = 10;  // frame sets unseen before a new target's id is retired
+  // A labelled ray this many times the median normalised residual off its
+  // target after the solve loses its label, and the frame set is solved
+  // again without it (PipelineOptions::max_ray_residual_ratio); 0: off.
+  double max_ray_residual_ratio = 10;  // 0, or > 1
 
   bool operator==(const CorrespondenceConfig&) const = default;
 };

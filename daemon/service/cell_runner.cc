@@ -228,6 +228,7 @@ Result<PipelineOptions> PipelineOptionsFromCell(const config::CellConfig& cell) 
   o.match.gate_px = cell.correspondence.gate_px;
   o.max_new_targets = cell.correspondence.new_targets;
   o.new_target_timeout = cell.correspondence.new_target_timeout;
+  o.max_ray_residual_ratio = cell.correspondence.max_ray_residual_ratio;
   if (Status s = o.Validate(); !s.ok()) return Error{s.message()};
   return o;
 }

@@ -252,6 +252,7 @@ struct Figures {
   double worst_healthy_ratio = 0;
   double chi2 = 0;
   long coordinates = 0, big = 0;
+  long withdrawn = 0;  // labels whose rays missed their targets
 };
 
 Figures RunSequence(const Spec& spec) {
@@ -379,6 +380,7 @@ Figures RunSequence(const Spec& spec) {
     fig.worst_output_latency = std::max(fig.worst_output_latency, reported);
   }
   fig.reorientations = pipeline->reorientations();
+  fig.withdrawn = pipeline->withdrawn_labels();
   if (spec.bump_camera >= 0) {
     fig.pose_error_deg =
         AngleDeg(pipeline->network().cameras[spec.bump_camera].cam_from_world.rotation,
@@ -386,14 +388,15 @@ Figures RunSequence(const Spec& spec) {
   }
   std::printf(
       "%d cameras, %d control + %d part + %d new targets, %d frame sets: %ld labels, %ld wrong, "
-      "%ld of tracked ids on glints, %ld duplicates; %d new targets, worst latency %d frame sets "
+      "%ld of tracked ids on glints, %ld duplicates, %ld withdrawn (rays off their targets); %d "
+      "new targets, worst latency %d frame sets "
       "(labels), "
       "%d (output); %ld tentative ids on glints only, %ld of them reported; bump detected after "
       "%d, rejoined after %d frame sets, %d re-orientations, pose error %.5f deg, %d cameras "
       "taken out wrongly, worst residual ratio of the others %.2f; chi^2 per coordinate %.2f (%ld "
       "coordinates, %ld targets above 30)\n",
       spec.cameras, spec.control, spec.part, spec.fresh, spec.frames, fig.labels, fig.wrong,
-      fig.distractor_labels, fig.duplicates, fig.new_acquired, fig.worst_latency,
+      fig.distractor_labels, fig.duplicates, fig.withdrawn, fig.new_acquired, fig.worst_latency,
       fig.worst_output_latency, fig.junk_ids, fig.junk_emitted, fig.bump_detected_after,
       fig.rejoined_after, fig.reorientations, fig.pose_error_deg, fig.false_bumps,
       fig.worst_healthy_ratio, fig.coordinates ? fig.chi2 / fig.coordinates : 0.0, fig.coordinates,
@@ -405,11 +408,16 @@ void Check(const Spec& spec, const Figures& fig) {
   EXPECT_EQ(fig.wrong, 0);
   EXPECT_EQ(fig.duplicates, 0);
   EXPECT_GT(fig.labels, 0);
-  // A glint within the gate of a known target whose own detection is
-  // missing (dropped or occluded) takes its label: expected about
-  // P(missing) x glints x pi gate^2 / image area ~ 0.1 x 10 x 12.6 / 3.1e6
-  // = 4e-6 per projected target; it is an outlier ray, not a swap.
+  // A glint (or a new target) within the gate of a known target whose own
+  // detection is missing (dropped or occluded) takes its label in that
+  // view: expected about P(missing) x glints x pi gate^2 / image area ~
+  // 0.1 x 10 x 12.6 / 3.1e6 = 4e-6 per projected target. Its ray misses the
+  // target, and the label is withdrawn after the solve (a glint within a
+  // few sigma of the projection would keep it; none was seen).
   EXPECT_LE(fig.distractor_labels, fig.labels / 50000 + 1);
+  // Withdrawn: those, and the odd tentative pair of glints; not sound rays
+  // in bulk (4-20 in 400 frame sets, seeds 11-104).
+  EXPECT_LE(fig.withdrawn, fig.labels / 10000 + 10);
   EXPECT_EQ(fig.new_acquired, spec.fresh);
   EXPECT_LE(fig.worst_latency, 1);
   EXPECT_LE(fig.worst_output_latency, 1);

@@ -9,9 +9,12 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <cstdio>
 #include <vector>
 
+#include "core/sim/rng.h"
 #include "tests/support/allocation_counter.h"
+#include "tests/support/draws.h"
 #include "tests/support/rendered_cell.h"
 
 namespace sepadj {
@@ -102,6 +105,89 @@ TEST(MeasurementPipeline, MovingPartIsMeasuredWithinItsReportedPrecision) {
   EXPECT_LT(chi2_per_dof, 3.0);
   EXPECT_GT(chi2_per_dof, 0.1);  // nor absurdly pessimistic
   EXPECT_LT(worst_mm, 0.1);
+}
+
+// A part target's own image missing in one camera, and something else 1.5
+// px from where it projects there (a new target not yet known, a glint):
+// to the one-view matcher that is the target. Its ray misses the target
+// the other three intersect by ~50 sigma: the label is withdrawn and the
+// set solved again without it, so the target is measured from its three
+// sound rays. With the check off, the label stays and the ray pulls the
+// published coordinates.
+TEST(MeasurementPipeline, RayThatMissesItsTargetLosesItsLabel) {
+  const Cell cell = MakeCell();
+  const Eigen::Vector2d kStandIn(1.5, 0.0);
+  constexpr int kCamera = 1;
+  constexpr size_t kTarget = 6 + 4;  // a part target
+  const int64_t id = cell.targets[kTarget].id;
+  struct Run {
+    bool labelled = true;
+    long withdrawn = 0;
+    double error_mm = 0, sigma_mm = 0;
+    int rays = 0;
+  };
+  auto run = [&](double ratio) {
+    PipelineOptions o = Options();
+    o.max_ray_residual_ratio = ratio;
+    auto pipeline = MakePipeline(cell, o);
+    Rng rng(5);
+    std::vector<std::vector<Detection>> dets(cell.cameras.size());
+    size_t stand_in = 0;
+    Run r;
+    for (int k = 0; k < 4; ++k) {
+      const bool last = k == 3;
+      for (size_t j = 0; j < cell.cameras.size(); ++j) {
+        const Camera& c = cell.cameras[j];
+        dets[j].clear();
+        for (size_t t = 0; t < cell.targets.size(); ++t) {
+          const auto uv = Project(c.intrinsics, c.cam_from_world * cell.targets[t].xyz);
+          EXPECT_TRUE(uv.has_value());
+          Detection d;
+          d.uv = *uv + test::Draws<2>([&] { return rng.Normal(); }) * 0.02;
+          d.sigma_px = Eigen::Vector2d::Constant(0.02);
+          if (last && j == kCamera && t == kTarget) {
+            d.uv = *uv + kStandIn;  // its own image is gone; this is not it
+            stand_in = dets[j].size();
+          }
+          dets[j].push_back(d);
+        }
+      }
+      std::vector<CameraDetections> in;
+      for (const auto& d : dets) in.push_back({true, d});
+      const long before = pipeline->withdrawn_labels();
+      const output::FrameOutput& out = pipeline->ProcessDetections(in, k, 0);
+      r.withdrawn = pipeline->withdrawn_labels() - before;
+      if (!last) continue;
+      r.labelled = pipeline->labels(kCamera)[stand_in] == id;
+      for (const output::TargetOutput& t : out.targets) {
+        if (t.id != id) {
+          if (!(t.flags & output::kTargetControl)) {
+            EXPECT_TRUE(t.flags & output::kTargetMeasured) << t.id;
+          }
+          continue;
+        }
+        EXPECT_TRUE(t.flags & output::kTargetMeasured);
+        r.rays = t.rays;
+        r.error_mm = (t.xyz - cell.targets[kTarget].xyz).norm();
+        r.sigma_mm = std::sqrt(t.covariance.trace());
+      }
+    }
+    return r;
+  };
+  const Run on = run(PipelineOptions{}.max_ray_residual_ratio);
+  EXPECT_FALSE(on.labelled);
+  EXPECT_EQ(on.withdrawn, 1);
+  EXPECT_EQ(on.rays, 3);
+  const Run off = run(0);
+  EXPECT_TRUE(off.labelled);
+  EXPECT_EQ(off.withdrawn, 0);
+  EXPECT_EQ(off.rays, 4);
+  std::printf(
+      "  target %lld, its image replaced 1.5 px off in camera %d: %.4f mm from the truth (sigma "
+      "%.4f) with the check, %.4f mm (sigma %.4f) without\n",
+      static_cast<long long>(id), kCamera, on.error_mm, on.sigma_mm, off.error_mm, off.sigma_mm);
+  EXPECT_LT(on.error_mm, 4 * on.sigma_mm);    // as its three sound rays put it
+  EXPECT_GT(off.error_mm, 10 * on.sigma_mm);  // (its sigma0 inflated by the ray too)
 }
 
 TEST(MeasurementPipeline, MissingCameraAndSingleRayTargetsAreFlagged) {

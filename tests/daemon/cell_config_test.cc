@@ -121,6 +121,7 @@ TEST_F(CellConfigTest, ExampleCellReadsEveryForm) {
   EXPECT_EQ(cell->sync.min_cameras, 3);
   EXPECT_EQ(cell->correspondence.new_targets, 64);
   EXPECT_EQ(cell->correspondence.new_target_timeout, 10);
+  EXPECT_DOUBLE_EQ(cell->correspondence.max_ray_residual_ratio, 10);
   EXPECT_EQ(cell->outputs.dds.topic_prefix, "cella_");
   EXPECT_DOUBLE_EQ(cell->outputs.dds.deadline_ms, 100);
   EXPECT_EQ(cell->outputs.results_file, "/tmp/cell-a-results.jsonl");
@@ -180,7 +181,13 @@ TEST_F(CellConfigTest, OutOfRangeAndWords) {
             "(10.000000)");
   EXPECT_EQ(Errors(Cell() + "correspondence: {new: 1}\n"),
             "cell.yaml:24:18: correspondence.new: unknown key (allowed here: gate_px, "
-            "new_targets, new_target_timeout)");
+            "new_targets, new_target_timeout, max_ray_residual_ratio)");
+  EXPECT_EQ(Errors(Cell() + "correspondence: {max_ray_residual_ratio: 0.5}\n"),
+            "cell.yaml:24:42: correspondence.max_ray_residual_ratio: expected 0 (off) or a ratio "
+            "above 1, got '0.5'");
+  EXPECT_EQ(Errors(Cell() + "correspondence: {max_ray_residual_ratio: -2}\n"),
+            "cell.yaml:24:42: correspondence.max_ray_residual_ratio: expected a number >= 0, got "
+            "'-2'");
   EXPECT_EQ(Errors(Cell() + "correspondence: {gate_px: -1, new_targets: 5000, "
                             "new_target_timeout: 0}\n"),
             "cell.yaml:24:27: correspondence.gate_px: expected a positive number, got '-1'\n"
