@@ -81,6 +81,7 @@ void BM_FrameSet(benchmark::State& state) {
   // sequence is played forwards and backwards so that the part keeps
   // moving by one step per set.
   pipeline.Process(images[0], 0, 0);
+  const long withdrawn_before = pipeline.withdrawn_labels();
   std::vector<double> total, centroid, correspond, adjust;
   long allocations = 0;
   int measured = 0;
@@ -134,6 +135,10 @@ void BM_FrameSet(benchmark::State& state) {
   state.counters["memcpy_us"] = Median(memcpy_us);
   state.counters["ratio_to_memcpy"] = at(0.5) / Median(memcpy_us);
   state.counters["measured"] = measured;
+  // Labels whose rays missed their targets (each costs the set a second
+  // solve; MeasurementPipeline, max_ray_residual_ratio).
+  state.counters["withdrawn_per_set"] =
+      static_cast<double>(pipeline.withdrawn_labels() - withdrawn_before) / n;
 }
 BENCHMARK(BM_FrameSet)
     ->ArgName("windowed")
