@@ -130,6 +130,7 @@ Result<std::unique_ptr<MeasurementPipeline>> MeasurementPipeline::Create(
     p->part_tolerance_ = 0.01 * std::sqrt(sq / static_cast<double>(p->part_points_.size()));
   }
   p->part_ref_ok_.assign(p->cell_points_, 1);
+  p->part_ref_rough_.assign(p->cell_points_, 0);
   p->fit_ref_.resize(p->part_points_.size());
   p->fit_measured_.resize(p->part_points_.size());
   p->seen_xyz_.resize(p->points_);
@@ -800,7 +801,7 @@ void MeasurementPipeline::FitPart(const output::FrameOutput& f) noexcept {
     const output::TargetOutput& t = f.targets[i];
     if (!(t.flags & output::kTargetMeasured)) continue;
     ++measured;
-    if (!part_ref_ok_[i]) continue;
+    if (!part_ref_ok_[i] || part_ref_rough_[i]) continue;
     fit_ref_[n] = part_ref_[i];
     fit_measured_[n++] = t.xyz;
     variance += t.covariance.trace();
@@ -808,7 +809,9 @@ void MeasurementPipeline::FitPart(const output::FrameOutput& f) noexcept {
   HelmertOptions rigid;
   rigid.estimate_scale = false;
   Similarity3 s;
-  if (n >= 3 && TryFitHelmert({fit_ref_.data(), n}, {fit_measured_.data(), n}, {}, rigid, &s)) {
+  const bool fitted =
+      n >= 3 && TryFitHelmert({fit_ref_.data(), n}, {fit_measured_.data(), n}, {}, rigid, &s);
+  if (fitted) {
     double sq = 0;
     for (size_t k = 0; k < n; ++k) sq += (s * fit_ref_[k] - fit_measured_[k]).squaredNorm();
     // Rigid: within 1 % of the part's size, or within 3 sigma of the
@@ -820,9 +823,11 @@ void MeasurementPipeline::FitPart(const output::FrameOutput& f) noexcept {
       // Targets with no reference yet join it where they are measured.
       const Rigid3 ref_from_part = part_from_ref_.Inverse();
       for (int i : part_points_) {
-        if (part_ref_ok_[i] || !(f.targets[i].flags & output::kTargetMeasured)) continue;
+        const bool sound = part_ref_ok_[i] && !part_ref_rough_[i];
+        if (sound || !(f.targets[i].flags & output::kTargetMeasured)) continue;
         part_ref_[i] = ref_from_part * f.targets[i].xyz;
         part_ref_ok_[i] = 1;
+        part_ref_rough_[i] = 0;
       }
       return;
     }
@@ -834,8 +839,20 @@ void MeasurementPipeline::FitPart(const output::FrameOutput& f) noexcept {
   if (measured < 3 || 2 * measured < part_points_.size()) return;
   for (int i : part_points_) {
     const bool m = (f.targets[i].flags & output::kTargetMeasured) != 0;
-    part_ref_ok_[i] = m ? 1 : 0;
-    if (m) part_ref_[i] = f.targets[i].xyz;
+    if (m) {
+      part_ref_[i] = f.targets[i].xyz;
+      part_ref_ok_[i] = 1;
+      part_ref_rough_[i] = 0;
+    } else if (fitted && part_ref_ok_[i]) {
+      // Not measured now: where its old reference puts it, by the best
+      // rigid fit of the old references onto the part as measured (as
+      // rough as they were: it predicts the target, takes no part in a
+      // fit, and gives way to the target's first measurement).
+      part_ref_[i] = s * part_ref_[i];
+      part_ref_rough_[i] = 1;
+    } else {
+      part_ref_ok_[i] = 0;
+    }
   }
   part_ref_measured_ = true;
   part_from_ref_ = Rigid3{};

@@ -363,6 +363,9 @@ class MeasurementPipeline {
   std::vector<int> part_points_;           // point indices
   std::vector<Eigen::Vector3d> part_ref_;  // per cell point (the cell file's xyz at first)
   std::vector<unsigned char> part_ref_ok_;
+  // A target not measured when the references became the part as measured:
+  // its reference mapped there from the old one (prediction only).
+  std::vector<unsigned char> part_ref_rough_;
   bool part_ref_measured_ = false;
   std::vector<Eigen::Vector3d> fit_ref_, fit_measured_;
   double part_tolerance_ = 0;  // 1 % of the part's RMS radius

@@ -278,6 +278,41 @@ TEST(MeasurementPipeline, HiddenPartTargetIsFoundAgainUnderItsOwnId) {
   }
 }
 
+// The same target covered from the first frame set, with the cell file's
+// coordinates rough: it has never been measured when the part as measured
+// becomes the reference. Its reference is then where the best rigid fit of
+// the cell file's coordinates onto the measured part puts it, and it is
+// predicted from that as the part moves: found under its own id when it
+// shows (6 sets, ~10 mm later). (It used to stay at its cell-file
+// coordinates: far outside the gate then, and a new target.)
+TEST(MeasurementPipeline, PartTargetNeverMeasuredIsPredictedFromTheMeasuredPart) {
+  const Cell cell = MakeCell();
+  constexpr int64_t kHidden = 7;
+  const size_t hidden_index = 6 + kHidden - 1;
+  ASSERT_EQ(cell.targets[hidden_index].id, kHidden);
+  Cell rough = cell;
+  for (size_t t = 6; t < rough.targets.size(); ++t) {
+    const double sign = t % 2 == 0 ? 1.0 : -1.0;
+    rough.targets[t].xyz += sign * Eigen::Vector3d(3.0, -2.0, 2.0 * (t % 3 == 0 ? -1 : 1));
+  }
+  auto pipeline = MakePipeline(rough, Options());
+  for (int k = 0; k < 8; ++k) {
+    const bool covered = k < 6;
+    const int motion = 4 * k;  // 1.6 mm and 0.2 deg a set
+    const FrameSetImages f = RenderCell(
+        cell, motion, 500 + k, covered ? std::vector<int64_t>{kHidden} : std::vector<int64_t>{});
+    const output::FrameOutput& out = pipeline->Process(Images(f), k, 0);
+    ASSERT_TRUE(out.solver.converged) << "set " << k;
+    ASSERT_EQ(out.targets.size(), cell.targets.size()) << "set " << k << ": a new target";
+    const output::TargetOutput& target = out.targets[hidden_index];
+    ASSERT_EQ(target.id, kHidden);
+    const bool measured = (target.flags & output::kTargetMeasured) != 0;
+    EXPECT_EQ(measured, !covered) << "set " << k;
+    if (measured) EXPECT_LT((target.xyz - f.truth[hidden_index]).norm(), 0.1) << "set " << k;
+  }
+  EXPECT_EQ(pipeline->live_new_targets(), 0);
+}
+
 // Two targets that the cell file does not list, found as new targets: one
 // on the part (its 9), one on the fixture (control 1005 left out). Both
 // covered in every camera for 8 sets while the part moves ~1 px a set past
