@@ -45,6 +45,17 @@ std::unique_ptr<MeasurementPipeline> MakePipeline(const Cell& cell, const Pipeli
   return std::move(p).value();
 }
 
+// The cell with its part targets' coordinates 3-4 mm off each (beyond 1 %
+// of the part's size: they do not fit the measured part).
+Cell Rough(const Cell& cell) {
+  Cell rough = cell;
+  for (size_t t = 6; t < rough.targets.size(); ++t) {
+    const double sign = t % 2 == 0 ? 1.0 : -1.0;
+    rough.targets[t].xyz += sign * Eigen::Vector3d(3.0, -2.0, 2.0 * (t % 3 == 0 ? -1 : 1));
+  }
+  return rough;
+}
+
 std::vector<CameraImage> Images(const FrameSetImages& f) {
   std::vector<CameraImage> images;
   for (const RenderedFrame& r : f.frames) images.push_back({true, r.view(), 0});
@@ -243,11 +254,7 @@ TEST(MeasurementPipeline, HiddenPartTargetIsFoundAgainUnderItsOwnId) {
   constexpr int64_t kHidden = 7;
   const size_t hidden_index = 6 + kHidden - 1;
   ASSERT_EQ(cell.targets[hidden_index].id, kHidden);
-  Cell rough = cell;
-  for (size_t t = 6; t < rough.targets.size(); ++t) {
-    const double sign = t % 2 == 0 ? 1.0 : -1.0;
-    rough.targets[t].xyz += sign * Eigen::Vector3d(3.0, -2.0, 2.0 * (t % 3 == 0 ? -1 : 1));
-  }
+  const Cell rough = Rough(cell);
   for (const Cell* listed : {&cell, static_cast<const Cell*>(&rough)}) {
     const char* which = listed == &cell ? "exact" : "rough";
     auto pipeline = MakePipeline(*listed, Options());
@@ -290,11 +297,7 @@ TEST(MeasurementPipeline, PartTargetNeverMeasuredIsPredictedFromTheMeasuredPart)
   constexpr int64_t kHidden = 7;
   const size_t hidden_index = 6 + kHidden - 1;
   ASSERT_EQ(cell.targets[hidden_index].id, kHidden);
-  Cell rough = cell;
-  for (size_t t = 6; t < rough.targets.size(); ++t) {
-    const double sign = t % 2 == 0 ? 1.0 : -1.0;
-    rough.targets[t].xyz += sign * Eigen::Vector3d(3.0, -2.0, 2.0 * (t % 3 == 0 ? -1 : 1));
-  }
+  const Cell rough = Rough(cell);
   auto pipeline = MakePipeline(rough, Options());
   for (int k = 0; k < 8; ++k) {
     const bool covered = k < 6;
