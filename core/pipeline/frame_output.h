@@ -47,6 +47,9 @@ struct SolverOutput {
   bool converged = false;
   double sigma0 = 0;
   double max_correction = 0;
+  // Labels withdrawn in this frame set: rays that missed their targets
+  // (MeasurementPipeline, max_ray_residual_ratio). Not published.
+  uint32_t withdrawn_labels = 0;
   StageLatencyUs latency;
 };
 

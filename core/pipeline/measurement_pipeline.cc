@@ -677,6 +677,7 @@ const output::FrameOutput& MeasurementPipeline::Measure(Clock0 t0, Clock0 t1,
   }
   // Rays that miss their targets (a label one view could not tell from
   // another): withdrawn, and the set solved again without them.
+  const long withdrawn_before = withdrawn_labels_;
   if (options_.max_ray_residual_ratio > 0 && solved->summary.iterations > 0 &&
       !options_.bump.enabled) {
     JudgeResiduals(*solved, false);  // (the reference level, not judged above)
@@ -706,6 +707,7 @@ const output::FrameOutput& MeasurementPipeline::Measure(Clock0 t0, Clock0 t1,
   // 4. Output; the next frame's predictions.
   f.targets.resize(points_);  // within the reserved capacity
   solution_output_.Fill(network_, s, &f);
+  f.solver.withdrawn_labels = static_cast<uint32_t>(withdrawn_labels_ - withdrawn_before);
   if (!s.summary.converged) f.flags |= output::kFrameNotConverged;
   if (failed || cameras_used < 2 || unsolved) {
     // Nothing of this frame set is a measurement: keep the last state.

@@ -103,6 +103,7 @@ struct FrameStats {
   std::atomic<uint64_t> frame_sets{0};
   std::atomic<uint64_t> not_converged{0};
   std::atomic<uint64_t> unsolved{0};      // the budget gone before the first iteration
+  std::atomic<uint64_t> withdrawn{0};     // labels whose rays missed their targets
   std::atomic<int64_t> last_frame_ns{0};  // steady clock
   std::atomic<double> sigma0{0};
   std::atomic<int> measured{0};
@@ -116,6 +117,7 @@ struct FrameStats {
     sigma0.store(frame.solver.sigma0, std::memory_order_relaxed);
     if (!frame.solver.converged) not_converged.fetch_add(1, std::memory_order_relaxed);
     if (frame.solver.iterations == 0) unsolved.fetch_add(1, std::memory_order_relaxed);
+    withdrawn.fetch_add(frame.solver.withdrawn_labels, std::memory_order_relaxed);
     last_frame_ns.store(Clock::now().time_since_epoch().count(), std::memory_order_relaxed);
     frame_sets.fetch_add(1, std::memory_order_release);
   }
@@ -414,6 +416,13 @@ int Run(const Args& args) {
   status.frame_sets = stats.frame_sets.load();
   notifier.Stopping();
   spdlog::info("sepadjd: stopping after {} frame sets", status.frame_sets);
+  if (const uint64_t w = stats.withdrawn.load(); w > 0) {
+    spdlog::info(
+        "sepadjd: {} label(s) withdrawn: rays that missed their targets by more than "
+        "correspondence.max_ray_residual_ratio ({}) x the median (a target or a glint standing "
+        "in for one whose own image was missing); those sets were solved without them",
+        w, cell.correspondence.max_ray_residual_ratio);
+  }
   post_status(output::DaemonState::kStopping, "stopping");
   queue.Stop();
   const output::OutputCounters c = queue.counters();

@@ -168,6 +168,7 @@ TEST(MeasurementPipeline, RayThatMissesItsTargetLosesItsLabel) {
       const long before = pipeline->withdrawn_labels();
       const output::FrameOutput& out = pipeline->ProcessDetections(in, k, 0);
       r.withdrawn = pipeline->withdrawn_labels() - before;
+      EXPECT_EQ(out.solver.withdrawn_labels, r.withdrawn);
       if (!last) continue;
       r.labelled = pipeline->labels(kCamera)[stand_in] == id;
       for (const output::TargetOutput& t : out.targets) {
