@@ -106,7 +106,9 @@
 // whose normalised residual |v / sigma_px| is above max_ray_residual_ratio
 // x the median of the cameras' medians (at least 1) loses its label, and
 // the frame set is solved again without those rays, from the state before
-// the solve. Not in a camera with more of them than max(2, 2 %) of its
+// the solve, with what is left of the solver's budget (none left: the set
+// measures nothing, as any set the budget ends before its first
+// iteration). Not in a camera with more of them than max(2, 2 %) of its
 // rays (that is the camera's fault, for the tests above). Such a ray would
 // otherwise reach its target's published coordinates (the adjustment's
 // own outlier flags only flag it); a detection freed so is not searched
