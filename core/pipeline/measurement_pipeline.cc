@@ -129,8 +129,7 @@ Result<std::unique_ptr<MeasurementPipeline>> MeasurementPipeline::Create(
     // far better than this; targets on parts that move apart do not.
     p->part_tolerance_ = 0.01 * std::sqrt(sq / static_cast<double>(p->part_points_.size()));
   }
-  p->part_ref_ok_.assign(p->cell_points_, 1);
-  p->part_ref_rough_.assign(p->cell_points_, 0);
+  p->part_ref_state_.assign(p->cell_points_, kRefSound);
   p->fit_ref_.resize(p->part_points_.size());
   p->fit_measured_.resize(p->part_points_.size());
   p->seen_xyz_.resize(p->points_);
@@ -614,6 +613,14 @@ const output::FrameOutput& MeasurementPipeline::Measure(Clock0 t0, Clock0 t1,
   // What is left of the frame's solver budget, for the solves below.
   auto budget_left = [&] { return budget_us - Micros(t2, Clock::now()); };
   auto budget_rest = [&] { return budget_us > 0 ? std::max(budget_left(), 1.0) : 0.0; };
+  // The set solved again from the state before the solve (with what is
+  // left of the budget), its residuals judged.
+  auto solve_again = [&] {
+    RestoreStateBeforeSolve();
+    adjuster_.SetTimeBudget(budget_rest());
+    solved = &adjuster_.Solve(&network_, active_);
+    JudgeResiduals(*solved, false);
+  };
   if (misfits == kResidualsSuspect && !search_active_ && search_backoff_.Due(frame_count_)) {
     search_active_ = true;
     search_next_ = 0;
@@ -653,12 +660,7 @@ const output::FrameOutput& MeasurementPipeline::Measure(Clock0 t0, Clock0 t1,
         search_backoff_.Refuse(frame_count_);
       }
     }
-    if (solved_other && misfits == 0) {  // this frame set's solve, again
-      RestoreStateBeforeSolve();
-      adjuster_.SetTimeBudget(budget_rest());
-      solved = &adjuster_.Solve(&network_, active_);
-      JudgeResiduals(*solved, false);
-    }
+    if (solved_other && misfits == 0) solve_again();  // this frame set's solve, again
   }
   if (misfits > 0) {
     // Cameras that do not fit: the set solved again without them, from the
@@ -669,26 +671,19 @@ const output::FrameOutput& MeasurementPipeline::Measure(Clock0 t0, Clock0 t1,
       std::fill_n(active_.begin() + static_cast<ptrdiff_t>(j) * points_, points_, 0);
       std::fill_n(labels_.begin() + static_cast<ptrdiff_t>(j) * max_d, label_count_[j], kNoTarget);
     }
-    RestoreStateBeforeSolve();
     cameras_used = CamerasUsed();
-    adjuster_.SetTimeBudget(budget_rest());
-    solved = &adjuster_.Solve(&network_, active_);
-    JudgeResiduals(*solved, false);
+    solve_again();
   }
   // Rays that miss their targets (a label one view could not tell from
   // another): withdrawn, and the set solved again without them.
-  const long withdrawn_before = withdrawn_labels_;
-  if (options_.max_ray_residual_ratio > 0 && solved->summary.iterations > 0 &&
-      !options_.bump.enabled) {
-    JudgeResiduals(*solved, false);  // (the reference level, not judged above)
-  }
-  if (options_.max_ray_residual_ratio > 0 && solved->summary.iterations > 0 &&
-      WithdrawGrossRays(*solved) > 0) {
-    RestoreStateBeforeSolve();
-    cameras_used = CamerasUsed();
-    adjuster_.SetTimeBudget(budget_rest());
-    solved = &adjuster_.Solve(&network_, active_);
-    JudgeResiduals(*solved, false);
+  int withdrawn = 0;
+  if (options_.max_ray_residual_ratio > 0 && solved->summary.iterations > 0) {
+    if (!options_.bump.enabled) JudgeResiduals(*solved, false);  // (the reference level)
+    withdrawn = WithdrawGrossRays(*solved);
+    if (withdrawn > 0) {
+      cameras_used = CamerasUsed();
+      solve_again();
+    }
   }
   const Solution& s = *solved;
   unsolved = s.summary.iterations == 0;  // (a solve again, with what was left)
@@ -707,7 +702,7 @@ const output::FrameOutput& MeasurementPipeline::Measure(Clock0 t0, Clock0 t1,
   // 4. Output; the next frame's predictions.
   f.targets.resize(points_);  // within the reserved capacity
   solution_output_.Fill(network_, s, &f);
-  f.solver.withdrawn_labels = static_cast<uint32_t>(withdrawn_labels_ - withdrawn_before);
+  f.solver.withdrawn_labels = static_cast<uint32_t>(withdrawn);
   if (!s.summary.converged) f.flags |= output::kFrameNotConverged;
   if (failed || cameras_used < 2 || unsolved) {
     // Nothing of this frame set is a measurement: keep the last state.
@@ -764,7 +759,7 @@ const output::FrameOutput& MeasurementPipeline::Measure(Clock0 t0, Clock0 t1,
       // the part as the part has moved since.
       if (part_ok_ && seen_part_ok_[i] && (on_part || rides_part_[i])) {
         known_[i].point_in_world = part_from_ref_ * seen_in_part_[i];
-      } else if (part_ok_ && on_part && part_ref_ok_[i] && last_seen_[i] == 0) {
+      } else if (part_ok_ && on_part && part_ref_state_[i] != kRefNone && last_seen_[i] == 0) {
         known_[i].point_in_world = part_from_ref_ * part_ref_[i];  // never measured
       }
       network_.points[i].xyz = known_[i].point_in_world;
@@ -803,7 +798,7 @@ void MeasurementPipeline::FitPart(const output::FrameOutput& f) noexcept {
     const output::TargetOutput& t = f.targets[i];
     if (!(t.flags & output::kTargetMeasured)) continue;
     ++measured;
-    if (!part_ref_ok_[i] || part_ref_rough_[i]) continue;
+    if (part_ref_state_[i] != kRefSound) continue;
     fit_ref_[n] = part_ref_[i];
     fit_measured_[n++] = t.xyz;
     variance += t.covariance.trace();
@@ -825,11 +820,11 @@ void MeasurementPipeline::FitPart(const output::FrameOutput& f) noexcept {
       // Targets with no reference yet join it where they are measured.
       const Rigid3 ref_from_part = part_from_ref_.Inverse();
       for (int i : part_points_) {
-        const bool sound = part_ref_ok_[i] && !part_ref_rough_[i];
-        if (sound || !(f.targets[i].flags & output::kTargetMeasured)) continue;
+        if (part_ref_state_[i] == kRefSound || !(f.targets[i].flags & output::kTargetMeasured)) {
+          continue;
+        }
         part_ref_[i] = ref_from_part * f.targets[i].xyz;
-        part_ref_ok_[i] = 1;
-        part_ref_rough_[i] = 0;
+        part_ref_state_[i] = kRefSound;
       }
       return;
     }
@@ -843,17 +838,16 @@ void MeasurementPipeline::FitPart(const output::FrameOutput& f) noexcept {
     const bool m = (f.targets[i].flags & output::kTargetMeasured) != 0;
     if (m) {
       part_ref_[i] = f.targets[i].xyz;
-      part_ref_ok_[i] = 1;
-      part_ref_rough_[i] = 0;
-    } else if (fitted && part_ref_ok_[i]) {
+      part_ref_state_[i] = kRefSound;
+    } else if (fitted && part_ref_state_[i] != kRefNone) {
       // Not measured now: where its old reference puts it, by the best
       // rigid fit of the old references onto the part as measured (as
       // rough as they were: it predicts the target, takes no part in a
       // fit, and gives way to the target's first measurement).
       part_ref_[i] = s * part_ref_[i];
-      part_ref_rough_[i] = 1;
+      part_ref_state_[i] = kRefRough;
     } else {
-      part_ref_ok_[i] = 0;
+      part_ref_state_[i] = kRefNone;
     }
   }
   part_ref_measured_ = true;

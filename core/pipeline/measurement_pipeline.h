@@ -364,10 +364,11 @@ class MeasurementPipeline {
   // unmeasured one is predicted as the part moved.
   std::vector<int> part_points_;           // point indices
   std::vector<Eigen::Vector3d> part_ref_;  // per cell point (the cell file's xyz at first)
-  std::vector<unsigned char> part_ref_ok_;
-  // A target not measured when the references became the part as measured:
-  // its reference mapped there from the old one (prediction only).
-  std::vector<unsigned char> part_ref_rough_;
+  // Per cell point, its reference: none; sound (the cell file's, or as
+  // measured); rough (not measured when the references became the part as
+  // measured: mapped there from the old one; prediction only, no fit).
+  enum : unsigned char { kRefNone, kRefSound, kRefRough };
+  std::vector<unsigned char> part_ref_state_;
   bool part_ref_measured_ = false;
   std::vector<Eigen::Vector3d> fit_ref_, fit_measured_;
   double part_tolerance_ = 0;  // 1 % of the part's RMS radius
