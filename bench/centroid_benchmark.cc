@@ -3,21 +3,29 @@
 // BM_Detect/W/H/TARGETS: a full-frame pass (background, runs, components,
 //   filters, centres) over a Mono8 frame of W x H with TARGETS 6-12 px
 //   targets (6-10 px for 1000 on 1 MPix; core/sim target field, peak SNR
-//   ~ 50), single thread. Manual
-//   time: the Detect() call alone. Interleaved with it, each iteration also
-//   copies the frame with memcpy and runs cv::threshold +
-//   cv::connectedComponentsWithStats on it (both timed apart, never counted
-//   as Time):
-//     memcpy_us          mean time of the copy of the same frame
-//     ratio_to_memcpy    Detect / memcpy, the DESIGN.md goal is <= 3
-//     opencv_us          mean time of OpenCV's threshold + labelling
+//   ~ 50), single thread. Manual time: the Detect() call alone, from the
+//   frame in memory ("cold"). Each iteration also times, apart and never as
+//   Time, a memcpy of the same frame and cv::threshold +
+//   cv::connectedComponentsWithStats on it, and every timed operation
+//   starts from the same state of the frame, so that the ratios compare
+//   like with like: cold, the frame's cache lines flushed (clflush) just
+//   before, as a driver's DMA leaves a frame; warm, the frame read just
+//   before (in the caches, as a frame the kernel has just copied out of a
+//   socket). The copy's destination is flushed or read with it.
+//     memcpy_us          cold copy of the same frame (mean)
+//     ratio_to_memcpy    Detect / memcpy, both cold; the DESIGN.md goal is <= 3
+//     warm_us, warm_memcpy_us, warm_ratio_to_memcpy: the same, both warm
+//     opencv_us          OpenCV's threshold + labelling, cold (mean)
 //     ratio_to_opencv    Detect / OpenCV (which does no sub-pixel measurement)
 //     targets            detections per frame (must equal TARGETS)
-//     cpu_us, cpu_ratio_to_memcpy, cpu_ratio_to_opencv: the same from this
-//                        thread's CPU time (each interval includes the
-//                        memcpy's, or its own, CPU time only, so robust to
-//                        a loaded machine)
+//     cpu_us, cpu_ratio_to_memcpy, cpu_ratio_to_opencv, warm_cpu_ratio_to_memcpy:
+//                        the same from this thread's CPU time (each interval
+//                        holds only its own operation's CPU time, so robust
+//                        to a loaded machine)
 //   OpenCV runs single-threaded (cv::setNumThreads(0)), like the detector.
+//   (Until 2026-12-22 the copy ran cold and Detect right after it, on the
+//   frame the copy had just brought into the caches: ratios from before
+//   then favour the detector.)
 // BM_Detect16/W/H/TARGETS: the same frame field in Mono16 (12 bits),
 //   memcpy of the 16-bit frame (OpenCV's labelling needs an 8-bit image:
 //   not timed here).
@@ -31,6 +39,7 @@
 //   build/release/bench/centroid_benchmark --benchmark_repetitions=5
 //       --benchmark_report_aggregates_only=true  (one command line)
 #include <benchmark/benchmark.h>
+#include <immintrin.h>
 
 #include <chrono>
 #include <cstdio>
@@ -102,9 +111,38 @@ double ThreadCpuSeconds() {
 
 struct NoReference {};
 
-// Runs `work` per iteration (manual time) with an interleaved, separately
-// timed memcpy of the frame and, when given, `reference` (OpenCV), and
-// reports the ratios.
+// The lines of [p, p + bytes) written back and evicted from every cache
+// level: the next access reads memory.
+void Evict(const void* p, size_t bytes) {
+  const char* c = static_cast<const char*>(p);
+  for (size_t i = 0; i < bytes; i += 64) _mm_clflush(c + i);
+  _mm_mfence();
+}
+
+// Every line of [p, p + bytes) read: in the caches, as far as they hold it.
+void Touch(const void* p, size_t bytes) {
+  const volatile unsigned char* c = static_cast<const volatile unsigned char*>(p);
+  unsigned sum = 0;
+  for (size_t i = 0; i < bytes; i += 64) sum += c[i];
+  benchmark::DoNotOptimize(sum);
+}
+
+// One timed operation: wall and thread CPU seconds added to `wall`, `cpu`.
+template <class F>
+auto Timed(double* wall, double* cpu, F&& f) {
+  const double ta = ThreadCpuSeconds();
+  const auto a = Clock::now();
+  auto r = f();
+  benchmark::ClobberMemory();
+  const auto b = Clock::now();
+  *cpu += ThreadCpuSeconds() - ta;
+  *wall += Seconds(a, b);
+  return r;
+}
+
+// Runs `work` per iteration (manual time: cold) beside a copy of the frame
+// and, when given, `reference` (OpenCV), each from the same state of the
+// frame (see the top of the file), and reports the ratios.
 template <class Work, class Reference>
 void Measure(benchmark::State& state, const Frame& f, Work&& work, Reference&& reference) {
   constexpr bool kReference = !std::is_same_v<std::decay_t<Reference>, NoReference>;
@@ -113,29 +151,28 @@ void Measure(benchmark::State& state, const Frame& f, Work&& work, Reference&& r
   const void* source = mono16 ? static_cast<const void*>(f.frame.mono16.data())
                               : static_cast<const void*>(f.frame.mono8.data());
   std::vector<uint8_t> copy(bytes, 1);
-  double memcpy_s = 0, work_s = 0, reference_s = 0;
-  double memcpy_cpu = 0, work_cpu = 0, reference_cpu = 0;
+  const auto copy_frame = [&] {
+    std::memcpy(copy.data(), source, bytes);
+    return 0;
+  };
+  double memcpy_s = 0, work_s = 0, reference_s = 0, warm_memcpy_s = 0, warm_work_s = 0;
+  double memcpy_cpu = 0, work_cpu = 0, reference_cpu = 0, warm_memcpy_cpu = 0, warm_work_cpu = 0;
   int detected = 0;
   for (auto _ : state) {
-    const double ta = ThreadCpuSeconds();
-    const auto a = Clock::now();
-    std::memcpy(copy.data(), source, bytes);
-    benchmark::ClobberMemory();
-    const auto b = Clock::now();
-    const double tb = ThreadCpuSeconds();
-    detected = work();
-    const auto c = Clock::now();
-    const double tc = ThreadCpuSeconds();
-    if constexpr (kReference) benchmark::DoNotOptimize(reference());
-    const auto d = Clock::now();
-    const double td = ThreadCpuSeconds();
-    memcpy_s += Seconds(a, b);
-    work_s += Seconds(b, c);
-    reference_s += Seconds(c, d);
-    memcpy_cpu += tb - ta;
-    work_cpu += tc - tb;
-    reference_cpu += td - tc;
-    state.SetIterationTime(Seconds(b, c));
+    Evict(source, bytes), Evict(copy.data(), bytes);
+    Timed(&memcpy_s, &memcpy_cpu, copy_frame);
+    Evict(source, bytes);
+    const double before = work_s;
+    detected = Timed(&work_s, &work_cpu, work);
+    state.SetIterationTime(work_s - before);
+    Touch(source, bytes), Touch(copy.data(), bytes);
+    Timed(&warm_memcpy_s, &warm_memcpy_cpu, copy_frame);
+    Touch(source, bytes);
+    Timed(&warm_work_s, &warm_work_cpu, work);
+    if constexpr (kReference) {
+      Evict(source, bytes);
+      Timed(&reference_s, &reference_cpu, reference);
+    }
   }
   benchmark::DoNotOptimize(copy.data());
   const double n = static_cast<double>(state.iterations());
@@ -143,6 +180,10 @@ void Measure(benchmark::State& state, const Frame& f, Work&& work, Reference&& r
   state.counters["ratio_to_memcpy"] = work_s / memcpy_s;
   state.counters["cpu_us"] = 1e6 * work_cpu / n;
   state.counters["cpu_ratio_to_memcpy"] = work_cpu / memcpy_cpu;
+  state.counters["warm_us"] = 1e6 * warm_work_s / n;
+  state.counters["warm_memcpy_us"] = 1e6 * warm_memcpy_s / n;
+  state.counters["warm_ratio_to_memcpy"] = warm_work_s / warm_memcpy_s;
+  state.counters["warm_cpu_ratio_to_memcpy"] = warm_work_cpu / warm_memcpy_cpu;
   if (kReference) {
     state.counters["opencv_us"] = 1e6 * reference_s / n;
     state.counters["ratio_to_opencv"] = work_s / reference_s;
