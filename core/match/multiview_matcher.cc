@@ -69,6 +69,9 @@ MultiViewMatcher::MultiViewMatcher(const MultiViewOptions& options, int cameras,
   best_count_.resize(cd);
   last_hyp_.resize(cd);
   focal_.resize(cameras);
+  by_u_.resize(cd);
+  by_u_value_.resize(cd);
+  by_u_count_.resize(cameras);
   hyp_det_.resize(static_cast<size_t>(max_hypotheses) * cameras);
   hyp_xyz_.resize(max_hypotheses);
   hyp_views_.resize(max_hypotheses);
@@ -89,8 +92,16 @@ int MultiViewMatcher::Verify(std::span<const MultiViewCamera> cameras, const Eig
     if (!(pc.z() > options_.min_depth)) continue;
     const std::optional<Eigen::Vector2d> uv = Project(*c.intrinsics, pc);
     if (!uv) continue;
+    // The detections whose u is within the gate (widened by a hair, so that
+    // no detection the exact test below accepts is left out by rounding),
+    // then the exact test: the same views as a test of every detection.
+    const double* first = by_u_value_.data() + static_cast<size_t>(j) * max_detections_;
+    const double* last = first + by_u_count_[j];
+    const double reach = gate * (1 + 1e-9);
     int found = -1, count = 0;
-    for (int d = 0; d < static_cast<int>(c.uv.size()); ++d) {
+    for (const double* q = std::lower_bound(first, last, uv->x() - reach);
+         q != last && *q <= uv->x() + reach; ++q) {
+      const int d = by_u_[static_cast<size_t>(j) * max_detections_ + (q - first)];
       if ((c.uv[d] - *uv).squaredNorm() <= gate * gate) {
         found = d;
         ++count;
@@ -173,6 +184,16 @@ Status MultiViewMatcher::Match(std::span<const MultiViewCamera> cameras) {
       if (x) normalised_[j * md + d] = *x;
       last_hyp_[j * md + d] = -1;
     }
+    // The verification's index: finite detections by u (a non-finite one
+    // is within no gate).
+    int* index = by_u_.data() + static_cast<size_t>(j) * md;
+    int n = 0;
+    for (int d = 0; d < static_cast<int>(c.uv.size()); ++d) {
+      if (c.uv[d].allFinite()) index[n++] = d;
+    }
+    std::sort(index, index + n, [&c](int x, int y) { return c.uv[x].x() < c.uv[y].x(); });
+    for (int k = 0; k < n; ++k) by_u_value_[static_cast<size_t>(j) * md + k] = c.uv[index[k]].x();
+    by_u_count_[j] = n;
   }
 
   // Hypotheses from every camera pair.
@@ -198,11 +219,13 @@ Status MultiViewMatcher::Match(std::span<const MultiViewCamera> cameras) {
         const Eigen::Vector3d line = e * xa;
         const double ln = std::hypot(line.x(), line.y());
         if (!(ln > 0)) continue;
+        // |line . xb| / ln * f_b > gate, with no division per partner.
+        const double epi_limit = epi_gate * ln / focal_[b];
         const Eigen::Vector3d va = ca.cam_from_world.rotation.transpose() * xa;
         for (int db = 0; db < static_cast<int>(cb.uv.size()); ++db) {
           if (!normalised_ok_[b * md + db]) continue;
           const Eigen::Vector3d xb = normalised_[b * md + db].homogeneous();
-          if (std::abs(line.dot(xb)) / ln * focal_[b] > epi_gate) continue;
+          if (!(std::abs(line.dot(xb)) <= epi_limit)) continue;
           // Found already from another seed pair?
           const int last = last_hyp_[a * md + da];
           if (last >= 0 && hyp_det_[last * nc + b] == db) continue;

@@ -31,9 +31,11 @@
 // falls on a line band small (2 gate x line length / image area).
 //
 // Complexity per call, C cameras with D candidate detections each and H
-// hypotheses: O(C^2 D^2) for the epipolar tests, O(H C D) for the
-// verification, O(H C log H) for the acceptance. The caller keeps D small
-// by giving only the detections the known-target matcher left unused.
+// hypotheses: O(C^2 D^2) for the epipolar tests (a product and a
+// comparison each), O(C D log D) to index each camera's detections by u,
+// O(H C (log D + k)) for the verification (k: the detections within the
+// gate's width in u), O(H C log H) for the acceptance. The caller keeps D
+// small by giving only the detections the known-target matcher left unused.
 //
 // Real-time path: Match() allocates nothing once the matcher is sized
 // (cameras, max detections per camera, max hypotheses, max targets); when
@@ -123,6 +125,11 @@ class MultiViewMatcher {
   std::vector<int> best_count_;  // distinct hypotheses with that many views
   std::vector<int> last_hyp_;    // the last hypothesis with it as a view, or -1
   std::vector<double> focal_;    // per camera
+  // Per camera x detection: its finite detections by increasing u (index,
+  // u), for the verification's window; by_u_count_ per camera.
+  std::vector<int> by_u_;
+  std::vector<double> by_u_value_;
+  std::vector<int> by_u_count_;
   // Hypotheses: views (camera-major detection indices), point, view count.
   std::vector<int> hyp_det_;
   std::vector<Eigen::Vector3d> hyp_xyz_;

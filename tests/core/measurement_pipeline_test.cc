@@ -312,7 +312,9 @@ TEST(MeasurementPipeline, PartTargetNeverMeasuredIsPredictedFromTheMeasuredPart)
     ASSERT_EQ(target.id, kHidden);
     const bool measured = (target.flags & output::kTargetMeasured) != 0;
     EXPECT_EQ(measured, !covered) << "set " << k;
-    if (measured) EXPECT_LT((target.xyz - f.truth[hidden_index]).norm(), 0.1) << "set " << k;
+    if (measured) {
+      EXPECT_LT((target.xyz - f.truth[hidden_index]).norm(), 0.1) << "set " << k;
+    }
   }
   EXPECT_EQ(pipeline->live_new_targets(), 0);
 }
