@@ -703,6 +703,13 @@ const output::FrameOutput& MeasurementPipeline::Measure(Clock0 t0, Clock0 t1,
   f.targets.resize(points_);  // within the reserved capacity
   solution_output_.Fill(network_, s, &f);
   f.solver.withdrawn_labels = static_cast<uint32_t>(withdrawn);
+  if (withdrawn > 0) {
+    // A target that lost a ray this way says so, as for a ray the solver
+    // flags (the candidates withdrawn are those no longer active).
+    for (const int o : gross_) {
+      if (!active_[o]) f.targets[o % points_].flags |= output::kTargetOutlierRays;
+    }
+  }
   if (!s.summary.converged) f.flags |= output::kFrameNotConverged;
   if (failed || cameras_used < 2 || unsolved) {
     // Nothing of this frame set is a measurement: keep the last state.

@@ -11,7 +11,8 @@
 //   - a fixed control point is part of the datum: its control value, zero
 //     covariance, kTargetControl without kTargetMeasured;
 //   - rms_px over both coordinates of every used ray; kTargetOutlierRays
-//     when one of its rays was flagged.
+//     when one of its rays was flagged (MeasurementPipeline also sets it on
+//     a target whose ray it withdrew as off the target).
 // poses_changed is true when some camera's pose differs from the last
 // frame's (and on the first frame).
 //

@@ -136,6 +136,8 @@ TEST(MeasurementPipeline, RayThatMissesItsTargetLosesItsLabel) {
     long withdrawn = 0;
     double error_mm = 0, sigma_mm = 0;
     int rays = 0;
+    bool outlier_rays = false;  // its kTargetOutlierRays
+    int others_outlier_rays = 0;
   };
   auto run = [&](double ratio) {
     PipelineOptions o = Options();
@@ -173,6 +175,7 @@ TEST(MeasurementPipeline, RayThatMissesItsTargetLosesItsLabel) {
       r.labelled = pipeline->labels(kCamera)[stand_in] == id;
       for (const output::TargetOutput& t : out.targets) {
         if (t.id != id) {
+          r.others_outlier_rays += (t.flags & output::kTargetOutlierRays) != 0;
           if (!(t.flags & output::kTargetControl)) {
             EXPECT_TRUE(t.flags & output::kTargetMeasured) << t.id;
           }
@@ -180,6 +183,7 @@ TEST(MeasurementPipeline, RayThatMissesItsTargetLosesItsLabel) {
         }
         EXPECT_TRUE(t.flags & output::kTargetMeasured);
         r.rays = t.rays;
+        r.outlier_rays = (t.flags & output::kTargetOutlierRays) != 0;
         r.error_mm = (t.xyz - cell.targets[kTarget].xyz).norm();
         r.sigma_mm = std::sqrt(t.covariance.trace());
       }
@@ -190,6 +194,8 @@ TEST(MeasurementPipeline, RayThatMissesItsTargetLosesItsLabel) {
   EXPECT_FALSE(on.labelled);
   EXPECT_EQ(on.withdrawn, 1);
   EXPECT_EQ(on.rays, 3);
+  EXPECT_TRUE(on.outlier_rays);  // says it lost a ray
+  EXPECT_EQ(on.others_outlier_rays, 0);
   const Run off = run(0);
   EXPECT_TRUE(off.labelled);
   EXPECT_EQ(off.withdrawn, 0);

@@ -107,7 +107,9 @@ TEST_F(NetworkFramePipelineTest, BudgetEndsTheSolveAndFlagsTheFrame) {
   EXPECT_EQ(f.flags & output::kFrameNotConverged, output::kFrameNotConverged);
   EXPECT_GT(f.solver.max_correction, 0);
   for (const output::TargetOutput& t : f.targets) {
-    if (!(t.flags & output::kTargetControl)) EXPECT_TRUE(t.flags & output::kTargetMeasured) << t.id;
+    if (!(t.flags & output::kTargetControl)) {
+      EXPECT_TRUE(t.flags & output::kTargetMeasured) << t.id;
+    }
   }
   // A budget gone before the first iteration (1 ns): the starting values
   // only, so no target is reported measured.
@@ -120,7 +122,9 @@ TEST_F(NetworkFramePipelineTest, BudgetEndsTheSolveAndFlagsTheFrame) {
   ASSERT_EQ(cut.targets.size(), 80u);
   for (const output::TargetOutput& t : cut.targets) {
     EXPECT_EQ(t.flags & output::kTargetMeasured, 0u) << t.id;
-    if (!(t.flags & output::kTargetControl)) EXPECT_TRUE(t.xyz.isZero()) << t.id;
+    if (!(t.flags & output::kTargetControl)) {
+      EXPECT_TRUE(t.xyz.isZero()) << t.id;
+    }
   }
 }
 
