@@ -90,6 +90,23 @@ int RunSolve(const SolveArgs& args) {
   if ((tty || args.table) && !args.quiet) {
     PrintTable(*network, *solution, args.network_path, json_to_stdout ? stderr : stdout);
   }
+  const Summary& summary = solution->summary;
+  const bool failed = summary.termination == Termination::kNumericalFailure;
+  if (failed) {
+    // Said whatever the writer makes of it (it refuses non-finite numbers).
+    std::cerr << args.network_path << ": the " << MethodName(summary.method)
+              << " solve failed numerically after " << summary.iterations << " iteration(s) (phi "
+              << summary.phi << " from " << summary.initial_phi
+              << "): it diverged from this start or met a singular system";
+    if (summary.method == Method::kSeparate) {
+      std::cerr << "; the plain alternation (the paper's method) can diverge from a far start, "
+                   "above all with interior parameters adjusted: try --method accelerated "
+                   "(the default) or --method bundle";
+    } else {
+      std::cerr << "; try --method bundle, or better starting values";
+    }
+    std::cerr << "\n";
+  }
   if (!args.output_path.empty()) {
     if (Status s = WriteResultFile(args.output_path, *network, *solution); !s.ok()) {
       std::cerr << s.message() << "\n";
@@ -115,7 +132,8 @@ int RunSolve(const SolveArgs& args) {
       return 1;
     }
   }
-  return solution->summary.converged ? 0 : 3;
+  if (failed) return 1;
+  return summary.converged ? 0 : 3;
 }
 
 void AddSolve(CLI::App& app) {
