@@ -7,11 +7,16 @@
 //   frame in memory ("cold"). Each iteration also times, apart and never as
 //   Time, a memcpy of the same frame and cv::threshold +
 //   cv::connectedComponentsWithStats on it, and every timed operation
-//   starts from the same state of the frame, so that the ratios compare
-//   like with like: cold, the frame's cache lines flushed (clflush) just
-//   before, as a driver's DMA leaves a frame; warm, the frame read just
-//   before (in the caches, as a frame the kernel has just copied out of a
-//   socket). The copy's destination is flushed or read with it.
+//   starts from the same state of the caches, so that the ratios compare
+//   like with like: cold, everything evicted just before by reading a
+//   buffer larger than the last-level cache (the frame in memory, as a
+//   driver's DMA leaves it, and the detector's own workspace and code out
+//   of the caches, as after the rest of a frame set's work); warm, the
+//   frame read just before (in the caches, as a frame the kernel has just
+//   copied out of a socket). The copy's destination is read with it.
+//   (Not clflush: on the machine of 2026-12-22 a flush of 1 MB, even of an
+//   unrelated buffer, slowed the next Detect on a cached frame by ~60 % for
+//   milliseconds.)
 //     memcpy_us          cold copy of the same frame (mean)
 //     ratio_to_memcpy    Detect / memcpy, both cold; the DESIGN.md goal is <= 3
 //     warm_us, warm_memcpy_us, warm_ratio_to_memcpy: the same, both warm
@@ -39,7 +44,6 @@
 //   build/release/bench/centroid_benchmark --benchmark_repetitions=5
 //       --benchmark_report_aggregates_only=true  (one command line)
 #include <benchmark/benchmark.h>
-#include <immintrin.h>
 
 #include <chrono>
 #include <cstdio>
@@ -111,12 +115,15 @@ double ThreadCpuSeconds() {
 
 struct NoReference {};
 
-// The lines of [p, p + bytes) written back and evicted from every cache
-// level: the next access reads memory.
-void Evict(const void* p, size_t bytes) {
-  const char* c = static_cast<const char*>(p);
-  for (size_t i = 0; i < bytes; i += 64) _mm_clflush(c + i);
-  _mm_mfence();
+// The caches emptied of everything else: a buffer larger than the
+// last-level cache (64 MiB; 48 MiB L3 on the machines measured) read, one
+// load a line.
+void EvictCaches() {
+  static std::vector<uint8_t> traffic(64u << 20, 1);
+  const volatile uint8_t* c = traffic.data();
+  unsigned sum = 0;
+  for (size_t i = 0; i < traffic.size(); i += 64) sum += c[i];
+  benchmark::DoNotOptimize(sum);
 }
 
 // Every line of [p, p + bytes) read: in the caches, as far as they hold it.
@@ -159,9 +166,9 @@ void Measure(benchmark::State& state, const Frame& f, Work&& work, Reference&& r
   double memcpy_cpu = 0, work_cpu = 0, reference_cpu = 0, warm_memcpy_cpu = 0, warm_work_cpu = 0;
   int detected = 0;
   for (auto _ : state) {
-    Evict(source, bytes), Evict(copy.data(), bytes);
+    EvictCaches();
     Timed(&memcpy_s, &memcpy_cpu, copy_frame);
-    Evict(source, bytes);
+    EvictCaches();
     const double before = work_s;
     detected = Timed(&work_s, &work_cpu, work);
     state.SetIterationTime(work_s - before);
@@ -170,7 +177,7 @@ void Measure(benchmark::State& state, const Frame& f, Work&& work, Reference&& r
     Touch(source, bytes);
     Timed(&warm_work_s, &warm_work_cpu, work);
     if constexpr (kReference) {
-      Evict(source, bytes);
+      EvictCaches();
       Timed(&reference_s, &reference_cpu, reference);
     }
   }
@@ -276,7 +283,9 @@ void BM_OpenCvThresholdComponents(benchmark::State& state) {
 void Sizes(benchmark::internal::Benchmark* b) {
   b->Args({1024, 1024, 100})->Args({1024, 1024, 1000});
   b->Args({2448, 2048, 100})->Args({2448, 2048, 1000});
-  b->UseManualTime()->Unit(benchmark::kMicrosecond);
+  // A fixed count: each iteration also reads 64 MiB three times to empty
+  // the caches (~20 ms), which the manual time does not see.
+  b->UseManualTime()->Iterations(100)->Unit(benchmark::kMicrosecond);
 }
 
 BENCHMARK(BM_Detect)->Apply(Sizes);
