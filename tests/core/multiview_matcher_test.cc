@@ -8,6 +8,7 @@
 #include <vector>
 
 #include "core/sim/rng.h"
+#include "tests/support/rendered_cell.h"
 
 namespace sepadj {
 namespace {
@@ -26,15 +27,7 @@ Intrinsics Lens() {
 
 // A camera at `center` looking at the origin (OpenCV frame: z forward).
 Rigid3 LookingAtOrigin(const Eigen::Vector3d& center) {
-  const Eigen::Vector3d z = (-center).normalized();
-  const Eigen::Vector3d x = Eigen::Vector3d::UnitY().cross(z).normalized();
-  const Eigen::Vector3d y = z.cross(x);
-  Rigid3 pose;
-  pose.rotation.row(0) = x.transpose();
-  pose.rotation.row(1) = y.transpose();
-  pose.rotation.row(2) = z.transpose();
-  pose.translation = -(pose.rotation * center);
-  return pose;
+  return testing::LookAt(center, Eigen::Vector3d::Zero(), Eigen::Vector3d::UnitY());
 }
 
 // Three cameras 3 m from a 0.8 m cell of targets, each camera's detections
@@ -102,6 +95,16 @@ std::vector<int> AcceptedOf(const MultiViewMatcher& m, const Cell& cell) {
   return of;
 }
 
+// Accepted target t is target i with all its views, each its own detection.
+void ExpectSeenByEveryCamera(const MultiViewMatcher& m, const Cell& cell, int t, int i) {
+  EXPECT_EQ(m.target_views(t), kCameras) << "target " << i;
+  for (int j = 0; j < kCameras; ++j) {
+    const int d = m.detection(t, j);
+    ASSERT_GE(d, 0) << "target " << i << ", camera " << j;
+    EXPECT_EQ(cell.truth[j][d], i) << "target " << i << ", camera " << j;
+  }
+}
+
 TEST(MultiViewMatcher, FindsEveryTargetWithItsDetectionInEveryCamera) {
   const Cell cell;
   Result<MultiViewMatcher> m = MultiViewMatcher::Create(MultiViewOptions{}, kCameras, 64, 512, 64);
@@ -111,12 +114,7 @@ TEST(MultiViewMatcher, FindsEveryTargetWithItsDetectionInEveryCamera) {
   const std::vector<int> of = AcceptedOf(*m, cell);
   for (int i = 0; i < kTargets; ++i) {
     ASSERT_GE(of[i], 0) << "target " << i;
-    EXPECT_EQ(m->target_views(of[i]), kCameras) << "target " << i;
-    for (int j = 0; j < kCameras; ++j) {
-      const int d = m->detection(of[i], j);
-      ASSERT_GE(d, 0) << "target " << i << ", camera " << j;
-      EXPECT_EQ(cell.truth[j][d], i) << "target " << i << ", camera " << j;
-    }
+    ExpectSeenByEveryCamera(*m, cell, of[i], i);
     EXPECT_LT((m->target_xyz(of[i]) - cell.targets[i]).norm(), 1e-9) << "target " << i;
   }
 }
@@ -162,12 +160,7 @@ TEST(MultiViewMatcher, ACameraWithTwoDetectionsInTheGateIsNoView) {
     // The others: all three views with their own detections (a detection
     // within the gate's width in u but not its distance does not count).
     ASSERT_GE(of[i], 0) << "target " << i;
-    EXPECT_EQ(m->target_views(of[i]), kCameras) << "target " << i;
-    for (int j = 0; j < kCameras; ++j) {
-      const int d = m->detection(of[i], j);
-      ASSERT_GE(d, 0) << "target " << i << ", camera " << j;
-      EXPECT_EQ(cell.truth[j][d], i) << "target " << i << ", camera " << j;
-    }
+    ExpectSeenByEveryCamera(*m, cell, of[i], i);
   }
 }
 
