@@ -115,23 +115,19 @@ double ThreadCpuSeconds() {
 
 struct NoReference {};
 
-// The caches emptied of everything else: a buffer larger than the
-// last-level cache (64 MiB; 48 MiB L3 on the machines measured) read, one
-// load a line.
-void EvictCaches() {
-  static std::vector<uint8_t> traffic(64u << 20, 1);
-  const volatile uint8_t* c = traffic.data();
-  unsigned sum = 0;
-  for (size_t i = 0; i < traffic.size(); i += 64) sum += c[i];
-  benchmark::DoNotOptimize(sum);
-}
-
 // Every line of [p, p + bytes) read: in the caches, as far as they hold it.
 void Touch(const void* p, size_t bytes) {
   const volatile unsigned char* c = static_cast<const volatile unsigned char*>(p);
   unsigned sum = 0;
   for (size_t i = 0; i < bytes; i += 64) sum += c[i];
   benchmark::DoNotOptimize(sum);
+}
+
+// The caches emptied of everything else: a buffer larger than the
+// last-level cache (64 MiB; 48 MiB L3 on the machines measured) read.
+void EvictCaches() {
+  static const std::vector<uint8_t> traffic(64u << 20, 1);
+  Touch(traffic.data(), traffic.size());
 }
 
 // One timed operation: wall and thread CPU seconds added to `wall`, `cpu`.

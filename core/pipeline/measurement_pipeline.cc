@@ -705,10 +705,8 @@ const output::FrameOutput& MeasurementPipeline::Measure(Clock0 t0, Clock0 t1,
   f.solver.withdrawn_labels = static_cast<uint32_t>(withdrawn);
   if (withdrawn > 0) {
     // A target that lost a ray this way says so, as for a ray the solver
-    // flags (the candidates withdrawn are those no longer active).
-    for (const int o : gross_) {
-      if (!active_[o]) f.targets[o % points_].flags |= output::kTargetOutlierRays;
-    }
+    // flags.
+    for (const int o : gross_) f.targets[o % points_].flags |= output::kTargetOutlierRays;
   }
   if (!s.summary.converged) f.flags |= output::kFrameNotConverged;
   if (failed || cameras_used < 2 || unsolved) {
@@ -997,7 +995,7 @@ int MeasurementPipeline::WithdrawGrossRays(const Solution& s) noexcept {
     gross_.push_back(worst_o);
     ++gross_count_[worst_o / points_];
   }
-  int withdrawn = 0;
+  int withdrawn = 0;  // gross_ keeps the withdrawn ones, in place
   for (const int o : gross_) {
     const int j = o / points_;
     // More than a slip of labelling: the camera's (judged above).
@@ -1005,8 +1003,9 @@ int MeasurementPipeline::WithdrawGrossRays(const Solution& s) noexcept {
     active_[o] = 0;
     const int d = obs_detection_[o];
     if (d >= 0 && d < label_count_[j]) labels_[static_cast<size_t>(j) * max_d + d] = kNoTarget;
-    ++withdrawn;
+    gross_[withdrawn++] = o;
   }
+  gross_.resize(withdrawn);
   withdrawn_labels_ += withdrawn;
   return withdrawn;
 }

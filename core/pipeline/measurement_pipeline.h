@@ -102,9 +102,10 @@
 // tell a target from whatever lies in its gate while its own image is
 // missing (occluded, dropped): a new target not yet known, a glint. Such a
 // ray misses the target the others intersect by up to the gate (~50 sigma
-// for 1.5 px). After the solve (and after the cameras above), every ray
-// whose normalised residual |v / sigma_px| is above max_ray_residual_ratio
-// x the median of the cameras' medians (at least 1) loses its label, and
+// for 1.5 px). After the solve (and after the cameras above), each
+// target's worst ray, when its normalised residual |v / sigma_px| is above
+// max_ray_residual_ratio x the median of the cameras' medians (at least 1),
+// loses its label (the target then carries kTargetOutlierRays), and
 // the frame set is solved again without those rays, from the state before
 // the solve, with what is left of the solver's budget (none left: the set
 // measures nothing, as any set the budget ends before its first
@@ -412,8 +413,9 @@ class MeasurementPipeline {
   // Per observation (j * points + i): the detection of camera j it was
   // made from in this frame set.
   std::vector<int32_t> obs_detection_;
-  // Rays that missed their target this frame set (observation indices),
-  // and per camera their count and its rays.
+  // Rays that missed their target (observation indices): the candidates,
+  // then those withdrawn in this frame set; per camera the candidates'
+  // count and its rays.
   std::vector<int32_t> gross_;
   std::vector<int> gross_count_, camera_rays_;
   // Withdraws the labels of the rays that miss their targets in `s` (see
