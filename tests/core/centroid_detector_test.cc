@@ -11,6 +11,7 @@
 #include "core/sim/rng.h"
 #include "core/sim/target_renderer.h"
 #include "tests/support/allocation_counter.h"
+#include "tests/support/sanitizer.h"
 
 namespace sepadj {
 namespace {
@@ -146,7 +147,7 @@ std::vector<double> Snrs(const UnitField& f, const RenderOptions& o, double sign
 }
 
 TEST(CentroidDetector, AccuracyOnSixToTwelvePixelTargetsAtPeakSnr50) {
-#if defined(__SANITIZE_ADDRESS__)
+#if defined(SEPADJ_ASAN)
   GTEST_SKIP() << "statistics over hundreds of rendered targets: run in the release tree (the "
                   "detector's code paths run under the sanitizers in the other tests; CI time)";
 #endif
@@ -246,7 +247,7 @@ void ExpectSigmaMatchesScatter(PixelFormat format, double signal, double blur, d
 }
 
 TEST(CentroidDetector, PredictedSigmaMatchesObservedScatter) {
-#if defined(__SANITIZE_ADDRESS__)
+#if defined(SEPADJ_ASAN)
   GTEST_SKIP() << "statistics over hundreds of rendered targets: run in the release tree (the "
                   "detector's code paths run under the sanitizers in the other tests; CI time)";
 #endif

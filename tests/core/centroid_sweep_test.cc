@@ -11,6 +11,7 @@
 
 #include "core/detect/centroid_detector.h"
 #include "core/sim/target_renderer.h"
+#include "tests/support/sanitizer.h"
 
 namespace sepadj {
 namespace {
@@ -54,7 +55,7 @@ Cell Score(const std::vector<Eigen::Vector2d>& found, const std::vector<TargetTr
 }
 
 TEST(CentroidSweep, SepadjAgainstOpenCvOverDiametersAndSnr) {
-#if defined(__SANITIZE_ADDRESS__)
+#if defined(SEPADJ_ASAN)
   GTEST_SKIP() << "statistics over hundreds of rendered targets: run in the release tree (the "
                   "detector's code paths run under the sanitizers in the other tests; CI time)";
 #endif

@@ -27,6 +27,7 @@
 #include "tests/support/fake_gv_camera.h"
 #include "tests/support/notify_socket.h"
 #include "tests/support/process.h"
+#include "tests/support/sanitizer.h"
 
 namespace sepadj {
 namespace {
@@ -142,7 +143,7 @@ double GigeRate(StatusReader* reader) {
 }
 
 TEST(AravisGvSepadjd, GigeCameraLostAndBackOthersMeasureSettingsReopenCalibrationRefused) {
-#if defined(__SANITIZE_ADDRESS__)
+#if defined(SEPADJ_ASAN)
   // Four 1 MPix cameras rendered live (~100 ms a frame each under the
   // sanitizers) beside the other tests stall the sanitized daemon on 2
   // cores. The re-open runs under the sanitizers in cell_runner_test, the

@@ -10,7 +10,9 @@
 #include <atomic>
 #include <cstddef>
 
-#if defined(__SANITIZE_ADDRESS__)
+#include "tests/support/sanitizer.h"
+
+#if defined(SEPADJ_ASAN)
 // From the sanitizer runtime (sanitizer/allocator_interface.h, which GCC's
 // Debian packages do not install).
 extern "C" int __sanitizer_install_malloc_and_free_hooks(void (*malloc_hook)(const volatile void*,
@@ -51,7 +53,7 @@ class AllocationScope {
 
 }  // namespace sepadj::test_support
 
-#if defined(__SANITIZE_ADDRESS__)
+#if defined(SEPADJ_ASAN)
 namespace {
 void OnMalloc(const volatile void*, std::size_t) { sepadj::test_support::CountAllocation(); }
 void OnFree(const volatile void*) {}
