@@ -33,6 +33,13 @@ elseif(CMAKE_SYSTEM_PROCESSOR MATCHES "x86_64|AMD64")
   add_compile_options(-march=x86-64-v3)
 endif()
 add_compile_options(-Wall -Wextra -Wno-unused-parameter)
+# GCC contracts a * b + c into an FMA across statements (-ffp-contract=fast,
+# its default also with -std=c++20); Clang only within one expression. The
+# same contraction rule under both (the ASan tree is Clang's): rounding that
+# differs by compiler would otherwise decide the tests' threshold cases.
+if(CMAKE_CXX_COMPILER_ID STREQUAL "Clang")
+  add_compile_options(-ffp-contract=fast)
+endif()
 # UBSan without its alignment and null checks: they instrument every
 # reference and pointer use, which in the Eigen code is 2.3x the compile time
 # of the rest of ASan + UBSan together (core/network/validate.cc at -O1: 118 s
@@ -59,7 +66,8 @@ endfunction()
 find_package(Eigen3 3.4 REQUIRED NO_MODULE)
 find_package(nlohmann_json 3.10 REQUIRED)
 find_package(spdlog REQUIRED)
-find_package(OpenCV 4.6 REQUIRED COMPONENTS core imgproc calib3d imgcodecs)
+include(cmake/OpenCVModules.cmake)
+sepadj_opencv_modules(4.6 core imgproc calib3d imgcodecs features2d)
 find_package(CLI11 REQUIRED)
 find_package(Threads REQUIRED)
 find_package(PkgConfig REQUIRED)
