@@ -97,6 +97,9 @@ TEST_F(NetworkFramePipelineTest, WarmFramesAgreeWithTruthAndAllocateNothing) {
 TEST_F(NetworkFramePipelineTest, BudgetEndsTheSolveAndFlagsTheFrame) {
   config::SolverConfig solver;
   solver.max_iterations = 1;
+  // The iteration budget alone: the default 2 ms could end this cold solve
+  // before its first iteration on a loaded host under ASan (seen in CI).
+  solver.time_budget_us = 0;
   solver.method = Method::kSeparate;
   Result<std::unique_ptr<NetworkFramePipeline>> p =
       NetworkFramePipeline::Create(path_.string(), solver, NetworkPipelineOptions{});
