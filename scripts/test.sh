@@ -29,12 +29,13 @@ clang-format --dry-run --Werror "${sources[@]}"
 phase "release build"
 cmake --preset ci >/dev/null
 cmake --build --preset ci -j"$jobs"
-if ! wait "$venv"; then
-  cat build/python-venv.log
+venv_status=0
+wait "$venv" || venv_status=$?
+cat build/python-venv.log
+if ((venv_status != 0)); then
   echo "test.sh: scripts/python-venv.sh failed (its output above)" >&2
   exit 1
 fi
-cat build/python-venv.log
 phase "release tests"
 ctest --preset ci -j"$test_jobs"
 
