@@ -22,7 +22,7 @@ packages=(
   cyclonedds-dev cyclonedds-tools
   libgtest-dev libgmock-dev
   clang-format clang-14 libclang-rt-14-dev
-  python3 python3-venv python3-dev systemd procps
+  python3 python3-venv python3-dev systemd
 )
 case "${1:-}" in
   --tests) ;;

@@ -36,33 +36,14 @@ if ((venv_status != 0)); then
   echo "test.sh: scripts/python-venv.sh failed (its output above)" >&2
   exit 1
 fi
-# The ASan + UBSan tree (preset asan, built with Clang: its front end takes
-# about half GCC's time on the Eigen code; the release tree above is GCC's,
-# as installed) builds beside the release tests, at the lowest CPU priority:
-# the tests spend much of their time waiting (recorded pace, discovery,
-# streaming), the build takes the idle cores and yields them at once.
-phase "release tests, the ASan + UBSan tree (Clang) building beside them (nice 19)"
-asan_log=build/asan-build.log
-( cmake --preset asan >/dev/null && nice -n 19 cmake --build --preset asan -j"$jobs" ) \
-  >"$asan_log" 2>&1 &
-asan_build=$!
-# A failing ctest ends the script (set -e): the build's processes with it.
-kill_tree() {
-  local child
-  for child in $(pgrep -P "$1"); do kill_tree "$child"; done
-  kill "$1" 2>/dev/null || true
-}
-trap 'kill_tree "$asan_build"' EXIT
+phase "release tests"
 ctest --preset ci -j"$test_jobs"
-phase "release tests done; waiting for the ASan + UBSan build"
-asan_status=0
-wait "$asan_build" || asan_status=$?
-trap - EXIT
-cat "$asan_log"
-if ((asan_status != 0)); then
-  echo "test.sh: the ASan + UBSan build failed (its output above)" >&2
-  exit 1
-fi
+
+# Built with Clang (preset asan): its front end takes about half GCC's
+# time on the Eigen code; the release tree above is GCC's, as installed.
+phase "ASan + UBSan build (Clang)"
+cmake --preset asan >/dev/null
+cmake --build --preset asan -j"$jobs"
 phase "ASan + UBSan tests"
 ASAN_OPTIONS=detect_leaks=1:abort_on_error=1 UBSAN_OPTIONS=print_stacktrace=1 \
   ctest --preset asan -j"$test_jobs"
