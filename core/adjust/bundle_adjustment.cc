@@ -929,7 +929,15 @@ Termination BundleSolver::RunIterations(Clock::time_point start, Status* error) 
       }
       total_new = ComputePhi(net_, &sol_.observations);
       phi_new = ActivePhi(total_new);
-      if (std::isfinite(phi_new) && phi_new <= phi) {
+      // A step whose predicted decrease is below the round-off of phi is
+      // judged by the model, not by phi: phi cannot show it, and a point
+      // there may still be up to ~1e-5 of its standard deviation from the
+      // minimum (sqrt(2 pred) / sigma0). Taken (unless phi rose beyond its
+      // round-off), it brings the state to the minimum: the next step is
+      // below kTinyScaledStep, or phi no longer decreases.
+      const double round_off = kPhiRoundOff * phi;
+      if (std::isfinite(phi_new) &&
+          (phi_new <= phi || (pred <= round_off && phi_new <= phi + round_off))) {
         accepted = true;
         break;
       }
