@@ -25,6 +25,10 @@ struct AdjustmentOptions {
   double time_budget_us = 0;  // 0: none
   // Converged when the relative decrease of phi in one iteration,
   // (phi_prev - phi) / phi_prev, falls below this (and phi did not rise).
+  // 0: to the minimum. Separate and accelerated: phi unchanged by an
+  // iteration that moved no coordinate by more than 16 units in the last
+  // place of the largest; bundle: a step below 1e-10 standard deviations
+  // of every unknown, or no step that phi can tell from round-off.
   double phi_tolerance = 1e-10;
   bool compute_covariance = true;
   // separate / accelerated: the full-network covariance (bundle_adjustment.h

@@ -1168,6 +1168,20 @@ void SeparateAdjuster::RunIterations(const Network& network) {
   const bool anderson = accelerated && options_.anderson_depth > 0;
   double phi = Pass(false).phi;
   if (summary.history.empty()) summary.initial_phi = phi;
+  // phi_tolerance 0, "to the minimum": phi unchanged by an iteration is
+  // not enough there. Once phi is at its rounding, an iteration leaves it
+  // exactly equal by chance while the shape still converges (linearly, in
+  // self-calibration and weakly linked networks: phi resolves the shape to
+  // only ~1e-5 of the points' sigma). The iteration must also move no
+  // coordinate by more than 16 units in the last place of the largest.
+  double coordinate_scale = 0;
+  for (int i = 0; i < n_points_; ++i) {
+    coordinate_scale = std::max(coordinate_scale, packed_.PointXyz(i).cwiseAbs().maxCoeff());
+  }
+  for (const Rigid3& cam : pose_) {
+    coordinate_scale = std::max(coordinate_scale, cam.Center().cwiseAbs().maxCoeff());
+  }
+  const double settled_correction = 16 * std::numeric_limits<double>::epsilon() * coordinate_scale;
   if (anderson) {
     StartAnderson();
   } else {
@@ -1289,7 +1303,8 @@ void SeparateAdjuster::RunIterations(const Network& network) {
     const double decrease = phi - phi_new;
     phi = phi_new;
     if (phi_new == 0 ||
-        (decrease >= 0 && decrease <= options_.phi_tolerance * (phi_new + decrease))) {
+        (decrease >= 0 && decrease <= options_.phi_tolerance * (phi_new + decrease) &&
+         (options_.phi_tolerance > 0 || figures.max_correction <= settled_correction))) {
       summary.termination = Termination::kConverged;
       summary.converged = true;
       break;

@@ -199,16 +199,17 @@ TEST_P(MethodsAgree, SamePhiResidualsAndShape) {
     // What phi can resolve: a point error d_i (with the datum fitted out)
     // raises phi by at least (d_i / sigma_i)^2 sigma0^2 (Cauchy-Schwarz on
     // dx^T N dx), so phi known to round-off (n terms, each to eps) knows the
-    // shape to sqrt(excess + n eps phi) / sigma0. The plain alternation
-    // converges linearly and, with tolerance 0, stops when phi no longer
-    // decreases in double precision: near that limit (4cam_photo_weighted:
-    // 1.5e-6, 16cam partial: 6.7e-6). Accelerated must do better than 1e-6.
+    // shape only to sqrt(excess + n eps phi) / sigma0, ~1e-5 sigma here:
+    // "to the minimum" (tolerance 0) therefore also needs the corrections
+    // at round-off (separate, accelerated) and the bundle's last step taken
+    // (AdjustmentOptions::phi_tolerance). Before that, which build stopped
+    // where was chance: 12cam_3groups_weighted_in_one at 1.02e-6 sigma
+    // (GCC, -march=native), 4cam_opencv_weighted_selfcal at 3.1e-6 (Clang).
     const double excess = std::abs(a.phi - b.phi);
     const double round_off = static_cast<double>(s.network.observations.size()) * 2 *
                              std::numeric_limits<double>::epsilon() * b.phi;
     const double resolution = 2 * std::sqrt(excess + round_off) / b.sigma0;
-    EXPECT_LT(worst_sigma, method == Method::kAccelerated ? 1e-6 : std::max(1e-6, resolution))
-        << "phi resolves shape to " << resolution << " sigma";
+    EXPECT_LT(worst_sigma, 1e-6) << "phi resolves shape to " << resolution << " sigma";
   }
 }
 

@@ -712,6 +712,16 @@ void ReferenceAdjuster::RunIterations(Network* network) {
   double phi = Phi(*network);
   if (summary.history.empty()) summary.initial_phi = phi;
   if (anderson) ResetAnderson(*network);
+  // Tolerance 0: phi unchanged and no coordinate moved by more than 16 ulp
+  // of the largest (as the kernel's driver).
+  double coordinate_scale = 0;
+  for (const Point& p : network->points) {
+    coordinate_scale = std::max(coordinate_scale, p.xyz.cwiseAbs().maxCoeff());
+  }
+  for (const Camera& c : network->cameras) {
+    coordinate_scale = std::max(coordinate_scale, c.cam_from_world.Center().cwiseAbs().maxCoeff());
+  }
+  const double settled_correction = 16 * std::numeric_limits<double>::epsilon() * coordinate_scale;
   double last_iteration_us = 0;
   summary.termination = Termination::kIterationBudget;
   summary.converged = false;
@@ -762,7 +772,8 @@ void ReferenceAdjuster::RunIterations(Network* network) {
     const double decrease = phi - phi_new;
     phi = phi_new;
     if (phi_new == 0 ||
-        (decrease >= 0 && decrease <= options_.phi_tolerance * (phi_new + decrease))) {
+        (decrease >= 0 && decrease <= options_.phi_tolerance * (phi_new + decrease) &&
+         (options_.phi_tolerance > 0 || figures.max_correction <= settled_correction))) {
       summary.termination = Termination::kConverged;
       summary.converged = true;
       break;
