@@ -1174,14 +1174,18 @@ void SeparateAdjuster::RunIterations(const Network& network) {
   // self-calibration and weakly linked networks: phi resolves the shape to
   // only ~1e-5 of the points' sigma). The iteration must also move no
   // coordinate by more than 16 units in the last place of the largest.
-  double coordinate_scale = 0;
-  for (int i = 0; i < n_points_; ++i) {
-    coordinate_scale = std::max(coordinate_scale, packed_.PointXyz(i).cwiseAbs().maxCoeff());
+  // Only then: a solve with a tolerance (the real-time one) skips the scan.
+  double settled_correction = 0;
+  if (options_.phi_tolerance == 0) {
+    double coordinate_scale = 0;
+    for (int i = 0; i < n_points_; ++i) {
+      coordinate_scale = std::max(coordinate_scale, packed_.PointXyz(i).cwiseAbs().maxCoeff());
+    }
+    for (const Rigid3& cam : pose_) {
+      coordinate_scale = std::max(coordinate_scale, cam.Center().cwiseAbs().maxCoeff());
+    }
+    settled_correction = 16 * std::numeric_limits<double>::epsilon() * coordinate_scale;
   }
-  for (const Rigid3& cam : pose_) {
-    coordinate_scale = std::max(coordinate_scale, cam.Center().cwiseAbs().maxCoeff());
-  }
-  const double settled_correction = 16 * std::numeric_limits<double>::epsilon() * coordinate_scale;
   if (anderson) {
     StartAnderson();
   } else {
