@@ -40,6 +40,12 @@ add_compile_options(-Wall -Wextra -Wno-unused-parameter)
 if(CMAKE_CXX_COMPILER_ID STREQUAL "Clang")
   add_compile_options(-ffp-contract=fast)
 endif()
+# GCC's garbage collector: collect only past 4 GiB. It changes nothing in
+# the code (the objects are identical) and saves 8-24 % of a unit's compile
+# time (both builds at once, same load: separate_adjustment.cc 66.5 against
+# 72.6 s, sweep_kernel_test.cc 41.6 / 49.2, network_io_test.cc 8.5 / 11.2);
+# a unit then peaks at 2.5 GB instead of 2.0.
+add_compile_options("$<$<COMPILE_LANG_AND_ID:CXX,GNU>:--param=ggc-min-expand=100;--param=ggc-min-heapsize=4194304>")
 # UBSan without its alignment and null checks: they instrument every
 # reference and pointer use, which in the Eigen code is 2.3x the compile time
 # of the rest of ASan + UBSan together (core/network/validate.cc at -O1: 118 s
