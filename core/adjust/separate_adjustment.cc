@@ -1,7 +1,6 @@
 #include "core/adjust/separate_adjustment.h"
 
 #include <Eigen/Cholesky>
-#include <Eigen/Eigenvalues>
 #include <Eigen/Geometry>
 #include <algorithm>
 #include <array>
@@ -119,6 +118,7 @@ Status SeparateAdjuster::Prepare(const Network& network) {
   n_observations_ = static_cast<int>(network.observations.size());
   free_network_ = IsFreeNetwork(network);
   parameter_count_ = ParameterCount(network);
+  similarity_eig_.Resize(7);
 
   // Observation index (CSR) by camera, for the generic paths.
   std::vector<int> point_obs_begin(n_points_ + 1, 0), point_obs(n_observations_);
@@ -606,12 +606,10 @@ bool SeparateAdjuster::SimilarityCorrection(const Network& network, SweepFigures
   if (ldlt.info() == Eigen::Success && pivots.minCoeff() > 1e-8 * pivots.maxCoeff()) {
     s = -(d.asDiagonal() * ldlt.solve(d.asDiagonal() * b));
   } else {
-    Eigen::SelfAdjointEigenSolver<Matrix7> eig(scaled);
-    const Vector7 lambda = eig.eigenvalues();
-    const double cutoff = 1e-10 * lambda.maxCoeff();
-    Vector7 coeff = eig.eigenvectors().transpose() * (d.asDiagonal() * b);
-    for (int q = 0; q < 7; ++q) coeff[q] = lambda[q] > cutoff ? coeff[q] / lambda[q] : 0.0;
-    s = -(d.asDiagonal() * (eig.eigenvectors() * coeff));
+    if (!similarity_eig_.Compute(scaled)) return false;
+    const Vector7 scaled_b = d.asDiagonal() * b;
+    similarity_eig_.PseudoSolve(scaled_b, 1e-10, s);
+    s = -(d.asDiagonal() * s);
   }
   if (!s.allFinite()) return false;
 
@@ -748,7 +746,7 @@ void SeparateAdjuster::FindLinkGroups(const Network& network) {
   // not by assigning LDLT(size), which copies its uninitialised info field
   // (UBSan).
   link_ldlt_.compute(Eigen::MatrixXd::Identity(ns, ns));
-  link_eig_.compute(Eigen::MatrixXd::Identity(ns, ns));
+  link_eig_.Resize(ns);
   link_centre_.assign(groups, Eigen::Vector3d::Zero());
   link_count_.assign(groups, 0);
   link_xyz_backup_.assign(n_points_, Eigen::Vector3d::Zero());
@@ -928,15 +926,8 @@ bool SeparateAdjuster::GroupSimilarityCorrection(const Network& network, SweepFi
   if (link_ldlt_.info() == Eigen::Success && pivots.minCoeff() > 1e-8 * pivots.maxCoeff()) {
     link_s_ = link_ldlt_.solve(link_b_);
   } else {
-    link_eig_.compute(link_n_);
-    const double cutoff = 1e-10 * link_eig_.eigenvalues().maxCoeff();
-    link_s_.noalias() = link_eig_.eigenvectors().transpose() * link_b_;
-    for (int q = 0; q < ns; ++q) {
-      const double lambda = link_eig_.eigenvalues()[q];
-      link_s_[q] = lambda > cutoff ? link_s_[q] / lambda : 0.0;
-    }
-    link_b_.noalias() = link_eig_.eigenvectors() * link_s_;
-    link_s_ = link_b_;
+    if (!link_eig_.Compute(link_n_)) return false;
+    link_eig_.PseudoSolve(link_b_, 1e-10, link_s_);
   }
   link_s_.array() *= -link_d_.array();
   // The link points follow: d_p = -D^-1 (e + C^T s).

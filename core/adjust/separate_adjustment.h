@@ -143,7 +143,6 @@
 
 #include <Eigen/Cholesky>
 #include <Eigen/Core>
-#include <Eigen/Eigenvalues>
 #include <array>
 #include <cstdint>
 #include <span>
@@ -152,6 +151,7 @@
 #include "core/adjust/adjustment.h"
 #include "core/adjust/summary.h"
 #include "core/adjust/sweep_kernel.h"
+#include "core/adjust/symmetric_eigen.h"
 #include "core/common/result.h"
 #include "core/network/network.h"
 
@@ -309,6 +309,7 @@ class SeparateAdjuster {
   // Similarity correction: the observations that are not invariant under a
   // common similarity (point order), and the weighted control points moved.
   std::vector<unsigned char> camera_moves_;  // pose adjusted (similarity correction)
+  SymmetricEigen similarity_eig_;            // its near-singular case; sized in Prepare
   // Joint group step (AdjustGroups), per camera: -A^-1 b and A^-1 C of its
   // pose block A, coupling C with the shared block; whether it was
   // eliminated.
@@ -335,7 +336,7 @@ class SeparateAdjuster {
   std::vector<Eigen::Vector3d> link_point_b_, link_point_s_;
   std::vector<uint32_t> link_point_groups_;  // bit g: its C has rows in group column 7 g
   Eigen::LDLT<Eigen::MatrixXd> link_ldlt_;
-  Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd> link_eig_;
+  SymmetricEigen link_eig_;  // sized in Prepare
   std::vector<Eigen::Vector3d> link_centre_;
   std::vector<int> link_count_;
   std::vector<Eigen::Vector3d> link_xyz_backup_;  // the state before the correction
