@@ -1,6 +1,7 @@
 #include "core/adjust/separate_adjustment.h"
 
 #include <Eigen/Cholesky>
+#include <Eigen/Eigenvalues>
 #include <Eigen/Geometry>
 #include <algorithm>
 #include <array>
@@ -746,7 +747,7 @@ void SeparateAdjuster::FindLinkGroups(const Network& network) {
   // not by assigning LDLT(size), which copies its uninitialised info field
   // (UBSan).
   link_ldlt_.compute(Eigen::MatrixXd::Identity(ns, ns));
-  link_eig_.Resize(ns);
+  link_eig_.compute(Eigen::MatrixXd::Identity(ns, ns));
   link_centre_.assign(groups, Eigen::Vector3d::Zero());
   link_count_.assign(groups, 0);
   link_xyz_backup_.assign(n_points_, Eigen::Vector3d::Zero());
@@ -926,8 +927,18 @@ bool SeparateAdjuster::GroupSimilarityCorrection(const Network& network, SweepFi
   if (link_ldlt_.info() == Eigen::Success && pivots.minCoeff() > 1e-8 * pivots.maxCoeff()) {
     link_s_ = link_ldlt_.solve(link_b_);
   } else {
-    if (!link_eig_.Compute(link_n_)) return false;
-    link_eig_.PseudoSolve(link_b_, 1e-10, link_s_);
+    // (Eigen's solver: at 7 per group, Jacobi would take 6x its time at 3
+    // groups, 21x at 16. It allocates a work vector here, in this rare
+    // case only.)
+    link_eig_.compute(link_n_);
+    const double cutoff = 1e-10 * link_eig_.eigenvalues().maxCoeff();
+    link_s_.noalias() = link_eig_.eigenvectors().transpose() * link_b_;
+    for (int q = 0; q < ns; ++q) {
+      const double lambda = link_eig_.eigenvalues()[q];
+      link_s_[q] = lambda > cutoff ? link_s_[q] / lambda : 0.0;
+    }
+    link_b_.noalias() = link_eig_.eigenvectors() * link_s_;
+    link_s_ = link_b_;
   }
   link_s_.array() *= -link_d_.array();
   // The link points follow: d_p = -D^-1 (e + C^T s).

@@ -143,6 +143,7 @@
 
 #include <Eigen/Cholesky>
 #include <Eigen/Core>
+#include <Eigen/Eigenvalues>
 #include <array>
 #include <cstdint>
 #include <span>
@@ -336,7 +337,7 @@ class SeparateAdjuster {
   std::vector<Eigen::Vector3d> link_point_b_, link_point_s_;
   std::vector<uint32_t> link_point_groups_;  // bit g: its C has rows in group column 7 g
   Eigen::LDLT<Eigen::MatrixXd> link_ldlt_;
-  SymmetricEigen link_eig_;  // sized in Prepare
+  Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd> link_eig_;
   std::vector<Eigen::Vector3d> link_centre_;
   std::vector<int> link_count_;
   std::vector<Eigen::Vector3d> link_xyz_backup_;  // the state before the correction

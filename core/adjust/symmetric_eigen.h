@@ -1,15 +1,16 @@
 // Eigen-decomposition of a small symmetric matrix by cyclic Jacobi
 // rotations, in place: once sized (Resize), Compute allocates nothing.
 //
-// For the pseudo-inverses of the separate adjustment's near-singular
-// similarity systems (7 unknowns, or 7 per weakly linked camera group),
-// inside the real-time Solve. Eigen's SelfAdjointEigenSolver at dynamic
-// size allocates a work vector on every call (HouseholderSequence::evalTo);
-// at fixed size 7x7 it cost GCC -O3 about a seventh of
-// separate_adjustment.cc's compile time. Jacobi is also the accurate choice
-// here: its eigenvalues carry an absolute error of a few ulp of the
-// matrix's norm, like the QR method's, and its eigenvectors are orthonormal
-// to round-off.
+// For the pseudo-inverse of the separate adjustment's near-singular
+// similarity system (7 unknowns), inside the real-time Solve. Eigen's
+// SelfAdjointEigenSolver at fixed size 7x7 cost GCC -O3 a fifth or more
+// of separate_adjustment.cc's compile time; at dynamic size it allocates a
+// work vector on every call (HouseholderSequence::evalTo). Jacobi is
+// accurate here (eigenvalues to a few ulp of the matrix's norm, like the
+// QR method's; orthonormal vectors to round-off) but its cost grows as
+// ~6 n^3 per sweep: 3.9 us against Eigen's 2.7 at n = 7, 92 against 16 at
+// 21, 13.8 ms against 0.65 at 112 (-O3, x86-64-v3). So the groups' system
+// (7 per group, up to 112) keeps Eigen's solver.
 #ifndef SEPADJ_CORE_ADJUST_SYMMETRIC_EIGEN_H_
 #define SEPADJ_CORE_ADJUST_SYMMETRIC_EIGEN_H_
 
