@@ -168,8 +168,8 @@ TEST(SymmetricEigen, NonFiniteInputIsRefused) {
 }
 
 // In the real-time Solve: once sized, nothing is allocated, for a
-// fixed-size 7x7 system (the global similarity) as for a dynamic one (the
-// groups' system).
+// fixed-size 7x7 system (the global similarity's, as Solve passes it) as
+// for a dynamic-size one.
 TEST(SymmetricEigen, AllocatesNothingOnceSized) {
   std::mt19937_64 rng(14);
   const TestMatrix t = RandomSymmetric(7, Spectrum(7, 3, rng), rng);
