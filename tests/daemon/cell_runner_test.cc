@@ -295,11 +295,16 @@ TEST(CellRunner, ReopensAChangedCameraWhileTheOthersMeasure) {
   c = runner.ChangedCameras(faster);
   ASSERT_TRUE(c.ok());
   ASSERT_EQ(*c, std::vector<int>{1});
+  // (The count is read before the re-opening: at `pace: max` the 120 frames
+  // may all be played before this thread sees `reopened`, and a count
+  // read then would wait for frames that never come. The old player adds
+  // at most a few at 20 Hz while it is being closed; +40 leaves >= 20 for
+  // the new one.)
   const uint64_t others = runner.Counters()[0].frames;
+  frames = runner.Counters()[1].frames;
   ASSERT_TRUE(runner.ReopenCameras(faster, *c).ok());
   ASSERT_TRUE(WaitUntil([&] { return runner.Counters()[1].reopened == 1; }));
-  frames = runner.Counters()[1].frames;
-  EXPECT_TRUE(WaitUntil([&] { return runner.Counters()[1].frames >= frames + 20; }));
+  EXPECT_TRUE(WaitUntil([&] { return runner.Counters()[1].frames >= frames + 40; }));
   EXPECT_GT(runner.Counters()[0].frames, others);
   EXPECT_EQ(runner.Counters()[1].reopen_failures, 1u);
   // The new settings are the running ones now.
