@@ -931,13 +931,8 @@ bool SeparateAdjuster::GroupSimilarityCorrection(const Network& network, SweepFi
     // groups, 21x at 16. It allocates a work vector here, in this rare
     // case only.)
     link_eig_.compute(link_n_);
-    const double cutoff = 1e-10 * link_eig_.eigenvalues().maxCoeff();
-    link_s_.noalias() = link_eig_.eigenvectors().transpose() * link_b_;
-    for (int q = 0; q < ns; ++q) {
-      const double lambda = link_eig_.eigenvalues()[q];
-      link_s_[q] = lambda > cutoff ? link_s_[q] / lambda : 0.0;
-    }
-    link_b_.noalias() = link_eig_.eigenvectors() * link_s_;
+    PseudoInverseSolve(link_eig_.eigenvectors(), link_eig_.eigenvalues(), link_b_, 1e-10, link_s_,
+                       link_b_);
     link_s_ = link_b_;
   }
   link_s_.array() *= -link_d_.array();

@@ -69,12 +69,19 @@ bool SymmetricEigen::Compute(const Eigen::Ref<const Eigen::MatrixXd>& a) {
 
 void SymmetricEigen::PseudoSolve(const Eigen::Ref<const Eigen::VectorXd>& b, double cutoff_ratio,
                                  Eigen::Ref<Eigen::VectorXd> x) {
-  const double cutoff = cutoff_ratio * values_.maxCoeff();
-  coeff_.noalias() = vectors_.transpose() * b;
-  for (int q = 0; q < coeff_.size(); ++q) {
-    coeff_[q] = values_[q] > cutoff ? coeff_[q] / values_[q] : 0.0;
+  PseudoInverseSolve(vectors_, values_, b, cutoff_ratio, coeff_, x);
+}
+
+void PseudoInverseSolve(const Eigen::Ref<const Eigen::MatrixXd>& vectors,
+                        const Eigen::Ref<const Eigen::VectorXd>& values,
+                        const Eigen::Ref<const Eigen::VectorXd>& b, double cutoff_ratio,
+                        Eigen::Ref<Eigen::VectorXd> coeff, Eigen::Ref<Eigen::VectorXd> x) {
+  const double cutoff = cutoff_ratio * values.maxCoeff();
+  coeff.noalias() = vectors.transpose() * b;
+  for (int q = 0; q < coeff.size(); ++q) {
+    coeff[q] = values[q] > cutoff ? coeff[q] / values[q] : 0.0;
   }
-  x.noalias() = vectors_ * coeff_;
+  x.noalias() = vectors * coeff;
 }
 
 }  // namespace sepadj

@@ -30,8 +30,7 @@ class SymmetricEigen {
   // (columns of V) orthonormal.
   const Eigen::VectorXd& values() const { return values_; }
   const Eigen::MatrixXd& vectors() const { return vectors_; }
-  // x = A^+ b over the eigenvalues above cutoff_ratio times the largest
-  // (the others' components are dropped); `x` may alias nothing.
+  // x = A^+ b (PseudoInverseSolve below with this decomposition).
   void PseudoSolve(const Eigen::Ref<const Eigen::VectorXd>& b, double cutoff_ratio,
                    Eigen::Ref<Eigen::VectorXd> x);
 
@@ -39,6 +38,15 @@ class SymmetricEigen {
   Eigen::MatrixXd work_, vectors_;
   Eigen::VectorXd values_, coeff_;
 };
+
+// x = V diag(1 / lambda) V^T b over the eigenvalues lambda above
+// cutoff_ratio times the largest (the other directions' components are
+// dropped): the pseudo-inverse of A = V diag(lambda) V^T applied to b.
+// `coeff` (sized as b) is work space; `x` may be `b`, not `coeff`.
+void PseudoInverseSolve(const Eigen::Ref<const Eigen::MatrixXd>& vectors,
+                        const Eigen::Ref<const Eigen::VectorXd>& values,
+                        const Eigen::Ref<const Eigen::VectorXd>& b, double cutoff_ratio,
+                        Eigen::Ref<Eigen::VectorXd> coeff, Eigen::Ref<Eigen::VectorXd> x);
 
 }  // namespace sepadj
 

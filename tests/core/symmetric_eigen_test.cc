@@ -17,12 +17,10 @@ namespace {
 
 constexpr double kEps = std::numeric_limits<double>::epsilon();
 
-// A = Q diag(lambda) Q^T with a random orthogonal Q, then scaled by
-// diag(scale) on both sides (badly scaled unknowns, as the similarity's mm
-// and radians before the Jacobi scaling).
+// A = Q diag(lambda) Q^T with a random orthogonal Q.
 struct TestMatrix {
   Eigen::MatrixXd a;
-  Eigen::VectorXd lambda;  // the spectrum before scaling (scale = 1: A's)
+  Eigen::VectorXd lambda;  // A's spectrum
 };
 
 TestMatrix RandomSymmetric(int n, const Eigen::VectorXd& lambda, std::mt19937_64& rng) {
